@@ -1,0 +1,1 @@
+"""The Gymnasium layer of scalenet-sim: highway-env scenes, observation wrapper, registration."""

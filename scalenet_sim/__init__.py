@@ -1,0 +1,22 @@
+"""scalenet-sim: SCALE-Net trajectory prediction for highway-env agents.
+
+The core of the package (graphs, models, predictors) needs only numpy and torch; the Gymnasium
+layer lives in :mod:`envs`, the agents in :mod:`agents`.
+"""
+
+from __future__ import annotations
+
+__version__ = "0.1.0"
+
+from scalenet_sim.graph import SceneGraph, build_scene_graph, build_scene_graph_batch  # noqa: E402
+from scalenet_sim.predictors import Prediction, Predictor, load_predictor  # noqa: E402
+
+__all__ = [
+    "Prediction",
+    "Predictor",
+    "SceneGraph",
+    "__version__",
+    "build_scene_graph",
+    "build_scene_graph_batch",
+    "load_predictor",
+]

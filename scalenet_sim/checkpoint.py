@@ -1,0 +1,226 @@
+"""Checkpoints: a directory with ``model.safetensors`` (weights) and ``config.json``.
+
+``config.json`` holds everything needed to rebuild the model and to know where it came from::
+
+    {
+      "format": "scalenet-sim/checkpoint", "format_version": 1,
+      "model_type": "scalenet", "model_config": {...every config field...},
+      "weights_file": "model.safetensors", "weights_sha256": "<hex>",
+      "metadata": {"data_recipe": ..., "schedule": ..., "metrics": ..., ...},
+      "package_version": "0.1.0", "torch_version": "2.13.0+cpu"
+    }
+
+Loading never executes code from the files (safetensors holds only tensors, JSON only data), and
+checks, in order: the JSON parses; the format and version are ours; the model type and every
+config field are known; the weights' SHA-256 matches; every tensor name and shape matches the
+model. Any failure raises :class:`CheckpointError` naming the file and the field at fault.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+
+from scalenet_sim.models import MODEL_TYPES, TrajectoryModel
+
+__all__ = [
+    "CONFIG_FILE",
+    "FORMAT",
+    "FORMAT_VERSION",
+    "WEIGHTS_FILE",
+    "CheckpointError",
+    "CheckpointInfo",
+    "load_checkpoint",
+    "read_checkpoint_info",
+    "save_checkpoint",
+]
+
+FORMAT = "scalenet-sim/checkpoint"
+FORMAT_VERSION = 1
+CONFIG_FILE = "config.json"
+WEIGHTS_FILE = "model.safetensors"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be loaded: missing, foreign, corrupt or mismatched."""
+
+
+@dataclass(frozen=True)
+class CheckpointInfo:
+    """What a checkpoint's ``config.json`` says besides the weights."""
+
+    path: Path
+    model_type: str
+    model_config: dict[str, Any]
+    metadata: dict[str, Any] = field(default_factory=dict)
+    package_version: str | None = None
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with path.open("rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def save_checkpoint(
+    model: TrajectoryModel,
+    directory: str | os.PathLike[str],
+    *,
+    metadata: dict[str, Any] | None = None,
+    overwrite: bool = False,
+) -> Path:
+    """Write ``model`` to ``directory`` (created; refused if it already holds a checkpoint).
+
+    Args:
+        model: a :class:`TrajectoryModel`.
+        directory: target directory.
+        metadata: JSON-serialisable provenance (data recipe, schedule, wall time, metrics, …).
+        overwrite: replace an existing checkpoint in ``directory`` (never other files).
+
+    Returns:
+        The directory.
+    """
+    from scalenet_sim import __version__
+
+    directory = Path(directory)
+    config_path, weights_path = directory / CONFIG_FILE, directory / WEIGHTS_FILE
+    if not overwrite and (config_path.exists() or weights_path.exists()):
+        raise FileExistsError(
+            f"{directory} already holds a checkpoint; pass overwrite=True to replace it"
+        )
+    directory.mkdir(parents=True, exist_ok=True)
+    tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    # Write to temporary names and rename, so an interrupted save never leaves a half checkpoint.
+    with tempfile.NamedTemporaryFile(dir=directory, suffix=".tmp", delete=False) as tmp:
+        tmp_weights = Path(tmp.name)
+    save_file(tensors, str(tmp_weights))
+    document = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "model_type": model.model_type,
+        "model_config": model.config.to_dict(),
+        "weights_file": WEIGHTS_FILE,
+        "weights_sha256": _sha256(tmp_weights),
+        "metadata": metadata or {},
+        "package_version": __version__,
+        "torch_version": torch.__version__,
+    }
+    tmp_config = config_path.with_suffix(".json.tmp")
+    tmp_config.write_text(json.dumps(document, indent=2, sort_keys=True) + "\n")
+    os.replace(tmp_weights, weights_path)
+    os.replace(tmp_config, config_path)
+    return directory
+
+
+def _resolve(path: str | os.PathLike[str]) -> Path:
+    path = Path(path)
+    if path.is_file() and path.name in (CONFIG_FILE, WEIGHTS_FILE):
+        path = path.parent
+    if not path.is_dir():
+        raise CheckpointError(
+            f"{path}: not a checkpoint directory (expected a directory holding {CONFIG_FILE} and "
+            f"{WEIGHTS_FILE}, or one of those files)"
+        )
+    return path
+
+
+def read_checkpoint_info(path: str | os.PathLike[str]) -> CheckpointInfo:
+    """Read and check a checkpoint's ``config.json`` without loading the weights."""
+    directory = _resolve(path)
+    config_path = directory / CONFIG_FILE
+    if not config_path.is_file():
+        raise CheckpointError(f"{config_path}: missing (a checkpoint needs {CONFIG_FILE})")
+    try:
+        document = json.loads(config_path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise CheckpointError(f"{config_path}: not valid JSON ({error})") from None
+    if not isinstance(document, dict) or document.get("format") != FORMAT:
+        found = document.get("format") if isinstance(document, dict) else type(document).__name__
+        raise CheckpointError(
+            f"{config_path}: field 'format' is {found!r}, expected {FORMAT!r} — not a scalenet-sim "
+            "checkpoint"
+        )
+    if document.get("format_version") != FORMAT_VERSION:
+        raise CheckpointError(
+            f"{config_path}: field 'format_version' is {document.get('format_version')!r}; this "
+            f"version of scalenet-sim reads version {FORMAT_VERSION}"
+        )
+    model_type = document.get("model_type")
+    if model_type not in MODEL_TYPES:
+        raise CheckpointError(
+            f"{config_path}: field 'model_type' is {model_type!r}; expected one of "
+            f"{sorted(MODEL_TYPES)}"
+        )
+    model_config = document.get("model_config")
+    if not isinstance(model_config, dict):
+        raise CheckpointError(f"{config_path}: field 'model_config' must be an object")
+    if not isinstance(document.get("weights_sha256"), str):
+        raise CheckpointError(f"{config_path}: field 'weights_sha256' is missing or not a string")
+    return CheckpointInfo(
+        path=directory,
+        model_type=model_type,
+        model_config=model_config,
+        metadata=document.get("metadata") or {},
+        package_version=document.get("package_version"),
+    )
+
+
+def load_checkpoint(
+    path: str | os.PathLike[str], device: str | torch.device = "cpu"
+) -> tuple[TrajectoryModel, CheckpointInfo]:
+    """Rebuild a model from a checkpoint directory (or its ``config.json`` / weights file).
+
+    Returns:
+        ``(model, info)``, the model in eval mode on ``device``.
+
+    Raises:
+        CheckpointError: naming the file and the field when anything does not match.
+    """
+    info = read_checkpoint_info(path)
+    config_path = info.path / CONFIG_FILE
+    document = json.loads(config_path.read_text())
+    cls = MODEL_TYPES[info.model_type]
+    try:
+        config = cls.config_class.from_dict(info.model_config, source=f"{config_path} model_config")
+    except ValueError as error:
+        raise CheckpointError(str(error)) from None
+    model = cls(config)  # type: ignore[call-arg]
+    weights_path = info.path / str(document.get("weights_file", WEIGHTS_FILE))
+    if not weights_path.is_file():
+        raise CheckpointError(f"{weights_path}: missing (named by {config_path})")
+    if _sha256(weights_path) != document["weights_sha256"]:
+        raise CheckpointError(
+            f"{weights_path}: SHA-256 does not match field 'weights_sha256' of {config_path} — the "
+            "file is corrupt or was replaced"
+        )
+    try:
+        tensors = load_file(str(weights_path))
+    except (SafetensorError, OSError, ValueError) as error:
+        raise CheckpointError(f"{weights_path}: not a readable safetensors file ({error})") from None
+    expected = model.state_dict()
+    missing = sorted(set(expected) - set(tensors))
+    unexpected = sorted(set(tensors) - set(expected))
+    if missing or unexpected:
+        raise CheckpointError(
+            f"{weights_path}: tensors do not match a {info.model_type} model with this config; "
+            f"missing {missing}, unexpected {unexpected}"
+        )
+    for name, tensor in tensors.items():
+        if tensor.shape != expected[name].shape or tensor.dtype != expected[name].dtype:
+            raise CheckpointError(
+                f"{weights_path}: tensor {name!r} has shape {tuple(tensor.shape)} {tensor.dtype}, "
+                f"the config implies {tuple(expected[name].shape)} {expected[name].dtype}"
+            )
+    model.load_state_dict(tensors, strict=True)
+    return model.to(device).eval(), info

@@ -1,0 +1,295 @@
+"""Pieces shared by the trajectory models: configs, history gathering, LSTM helpers, output heads.
+
+Frames used here (see :mod:`scalenet_sim.graph`):
+
+- *last-step ego frame*: origin at the ego's position at the last history step, x axis along its
+  heading there. Predictions are expressed in it.
+- *own frame* of vehicle i: the last-step ego frame translated so that its origin is vehicle i's
+  first position of its history (paper, Sec. V-A). Only positions change; velocities and headings
+  keep the last-step ego frame's axes.
+
+History of a vehicle: the contiguous run of valid steps that ends at the last step. A vehicle seen
+at the last step but not earlier (it just appeared, or it re-appeared after a gap) has a *partial
+history* of length L < T; the recurrent encoder then runs over exactly those L steps (packed
+sequences), and earlier observations before a gap are ignored.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, ClassVar, Literal
+
+import torch
+from torch import nn
+from torch.nn.utils.rnn import pack_padded_sequence
+
+from scalenet_sim.graph import SceneTensors
+
+__all__ = [
+    "Histories",
+    "TrajectoryConfig",
+    "TrajectoryModel",
+    "constant_velocity",
+    "gather_histories",
+    "lstm_flops",
+    "make_mlp",
+    "run_encoder",
+]
+
+OutputMode = Literal["residual_cv", "position"]
+Activation = Literal["relu", "tanh", "none"]
+
+
+@dataclass(frozen=True)
+class TrajectoryConfig:
+    """Fields common to every learned trajectory model (all frozen, all JSON-serialisable)."""
+
+    history_steps: int = 8
+    """T: history frames, 3.5 s at 0.5 s (paper Sec. V-B)."""
+    future_steps: int = 8
+    """Predicted frames, 4 s at 0.5 s."""
+    dt: float = 0.5
+    """Time between frames [s]."""
+    position_scale: float = 0.1
+    """Positions enter the networks as metres × this (a fixed input scaling, 1/10 m)."""
+    velocity_scale: float = 0.1
+    """Velocities enter the networks as m/s × this."""
+    output: OutputMode = "residual_cv"
+    """What the output MLP gives: ``"residual_cv"`` — the offset from a constant-velocity
+    extrapolation of the last state (positions = CV + MLP); ``"position"`` — the position in the
+    vehicle's own frame. Either way the model returns positions in the last-step ego frame."""
+
+    def __post_init__(self) -> None:
+        for name in ("history_steps", "future_steps"):
+            require_field(self, name, getattr(self, name) >= 1, "a positive integer")
+        for name in ("dt", "position_scale", "velocity_scale"):
+            require_field(self, name, getattr(self, name) > 0, "a positive number")
+        self._check_choice("output")
+
+    def _check_choice(self, name: str) -> None:
+        """Check that a ``Literal`` field holds one of its allowed values."""
+        hint = typing.get_type_hints(type(self))[name]
+        allowed = typing.get_args(hint)
+        require_field(self, name, getattr(self, name) in allowed, f"one of {list(allowed)}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-ready dict of every field."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any], *, source: str = "config") -> TrajectoryConfig:
+        """Build a config from a dict, refusing unknown fields and wrong types by name.
+
+        Args:
+            values: field name → value (lists are accepted for tuple fields).
+            source: where the dict came from, for error messages (e.g. a file name).
+        """
+        fields = {f.name: f for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - set(fields))
+        if unknown:
+            raise ValueError(
+                f"{source}: unknown field(s) {unknown} for {cls.__name__}; expected a subset of "
+                f"{sorted(fields)}"
+            )
+        hints = typing.get_type_hints(cls)
+        converted: dict[str, Any] = {}
+        for name, value in values.items():
+            hint = hints[name]
+            origin = typing.get_origin(hint)
+            if origin is tuple:
+                if not isinstance(value, list | tuple):
+                    raise ValueError(f"{source}: field {name!r} must be a list; got {value!r}")
+                value = tuple(value)
+            elif hint is int and (not isinstance(value, int) or isinstance(value, bool)):
+                raise ValueError(f"{source}: field {name!r} must be an integer; got {value!r}")
+            elif hint is float and not isinstance(value, int | float):
+                raise ValueError(f"{source}: field {name!r} must be a number; got {value!r}")
+            elif hint is bool and not isinstance(value, bool):
+                raise ValueError(f"{source}: field {name!r} must be true or false; got {value!r}")
+            converted[name] = value
+        try:
+            return cls(**converted)
+        except ValueError as error:
+            raise ValueError(f"{source}: {error}") from None
+
+
+def require_field(config: object, name: str, ok: bool, expected: str) -> None:
+    if not ok:
+        raise ValueError(
+            f"{type(config).__name__}.{name} must be {expected}; got {getattr(config, name)!r}"
+        )
+
+
+@dataclass(frozen=True)
+class Histories:
+    """The histories of the M vehicles a model runs its recurrent encoder over.
+
+    Attributes:
+        batch: ``[M]`` scene index. vehicle: ``[M]`` slot index in the scene.
+        own: ``[M, T, 5]`` states in the vehicle's own frame (unscaled; 0 before the run starts).
+        lengths: ``[M]`` int64 history length L (the valid run ending at the last step).
+        origin: ``[M, 2]`` own-frame origin in the last-step ego frame.
+        last: ``[M, 5]`` the last state in the last-step ego frame.
+    """
+
+    batch: torch.Tensor
+    vehicle: torch.Tensor
+    own: torch.Tensor
+    lengths: torch.Tensor
+    origin: torch.Tensor
+    last: torch.Tensor
+
+    def __len__(self) -> int:
+        return int(self.batch.shape[0])
+
+
+def gather_histories(scene: SceneTensors, mask: torch.Tensor) -> Histories:
+    """Collect the own-frame histories of the vehicles selected by ``mask`` (``[B, N]`` bool)."""
+    batch, vehicle = torch.nonzero(mask, as_tuple=True)
+    valid = scene.valid[batch, :, vehicle]  # [M, T]
+    n_steps = valid.shape[1]
+    # Length of the run of valid steps ending at the last step.
+    lengths = torch.cumprod(valid.flip(-1).to(torch.int64), dim=-1).sum(-1)
+    states = scene.states_last[batch, :, vehicle]  # [M, T, 5]
+    start = (n_steps - lengths).clamp(max=n_steps - 1)
+    origin = states[torch.arange(len(batch), device=states.device), start, :2]
+    in_run = torch.arange(n_steps, device=states.device)[None, :] >= start[:, None]
+    own = states.clone()
+    own[..., :2] -= origin[:, None, :]
+    own = own * in_run[..., None]
+    return Histories(batch, vehicle, own, lengths, origin, states[:, -1])
+
+
+def scale_states(states: torch.Tensor, config: TrajectoryConfig) -> torch.Tensor:
+    """Apply the fixed input scaling of ``config`` to ``[..., 5]`` states."""
+    p, v = config.position_scale, config.velocity_scale
+    scale = torch.tensor([p, p, v, v, 1.0], dtype=states.dtype, device=states.device)
+    return states * scale
+
+
+def run_encoder(
+    lstm: nn.LSTM, inputs: torch.Tensor, lengths: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Run an LSTM over right-aligned histories of varying length.
+
+    Args:
+        lstm: a single-layer ``batch_first`` LSTM.
+        inputs: ``[M, T, F]``; sequence m occupies its last ``lengths[m]`` steps.
+        lengths: ``[M]`` int64 in [1, T].
+
+    Returns:
+        ``(h, c)``, each ``[M, H]``: the state after each sequence's last step.
+    """
+    n_steps = inputs.shape[1]
+    if bool((lengths == n_steps).all()):
+        _, (h, c) = lstm(inputs)
+        return h[0], c[0]
+    # Left-align, then pack so that every sequence runs over exactly its own steps.
+    offset = (n_steps - lengths)[:, None] + torch.arange(n_steps, device=inputs.device)[None, :]
+    index = offset.clamp(max=n_steps - 1)[..., None].expand(-1, -1, inputs.shape[-1])
+    aligned = torch.gather(inputs, 1, index)
+    packed = pack_padded_sequence(aligned, lengths.cpu(), batch_first=True, enforce_sorted=False)
+    _, (h, c) = lstm(packed)
+    return h[0], c[0]
+
+
+_ACTIVATIONS: dict[str, type[nn.Module]] = {"relu": nn.ReLU, "tanh": nn.Tanh, "none": nn.Identity}
+
+
+def make_activation(name: str) -> nn.Module:
+    """``"relu"``, ``"tanh"`` or ``"none"`` as a module."""
+    return _ACTIVATIONS[name]()
+
+
+def make_mlp(sizes: tuple[int, ...], activation: str = "relu") -> nn.Sequential:
+    """Linear layers of the given sizes with ``activation`` between them (none after the last)."""
+    layers: list[nn.Module] = []
+    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
+        layers.append(nn.Linear(a, b))
+        if i < len(sizes) - 2:
+            layers.append(make_activation(activation))
+    return nn.Sequential(*layers)
+
+
+def mlp_flops(sizes: tuple[int, ...], rows: int) -> int:
+    """FLOPs of :func:`make_mlp` applied to ``rows`` inputs."""
+    return sum(2 * rows * a * b for a, b in zip(sizes[:-1], sizes[1:], strict=True))
+
+
+def lstm_flops(input_size: int, hidden: int, sequences: int, steps: int) -> int:
+    """Matrix-product FLOPs of a single-layer LSTM: ``2 · 4H · (I + H)`` per sequence-step."""
+    return 2 * 4 * hidden * (input_size + hidden) * sequences * steps
+
+
+def constant_velocity(last: torch.Tensor, steps: int, dt: float) -> torch.Tensor:
+    """Constant-velocity extrapolation ``p + v · k·dt``, k = 1..steps.
+
+    Args:
+        last: ``[..., 5]`` last states (x, y, vx, vy, heading).
+
+    Returns:
+        ``[..., steps, 2]`` positions in the frame of ``last``.
+    """
+    k = torch.arange(1, steps + 1, dtype=last.dtype, device=last.device) * dt
+    return last[..., None, :2] + last[..., None, 2:4] * k[:, None]
+
+
+class TrajectoryModel(nn.Module):
+    """Base of the learned predictors: ``forward(scene) -> future[B, N, F, 2]``.
+
+    Subclasses set :attr:`model_type` and :attr:`config_class` and implement :meth:`predict_raw`,
+    which maps the gathered histories of the target vehicles to raw network outputs ``[M, F, 2]``
+    (in scaled units); the base composes them into positions by :attr:`TrajectoryConfig.output`.
+    """
+
+    model_type: ClassVar[str]
+    config_class: ClassVar[type[TrajectoryConfig]]
+
+    def __init__(self, config: TrajectoryConfig) -> None:
+        super().__init__()
+        if not isinstance(config, self.config_class):
+            raise TypeError(
+                f"{type(self).__name__} needs a {self.config_class.__name__}; got "
+                f"{type(config).__name__}"
+            )
+        self.config = config
+
+    def predict_raw(self, scene: SceneTensors, histories: Histories) -> torch.Tensor:
+        """Raw outputs ``[M, F, 2]`` for the vehicles of ``histories``."""
+        raise NotImplementedError
+
+    def forward(self, scene: SceneTensors, targets: torch.Tensor | None = None) -> torch.Tensor:
+        """Predict the future positions of the target vehicles of every scene.
+
+        Args:
+            scene: the batch, from :func:`scalenet_sim.graph.scene_tensors`.
+            targets: optional ``[B, N]`` bool subset of ``scene.target`` to predict (default: all).
+
+        Returns:
+            ``[B, N, F, 2]`` positions in each scene's last-step ego frame, 0 where not predicted.
+        """
+        mask = scene.target if targets is None else targets & scene.target
+        histories = gather_histories(scene, mask)
+        config = self.config
+        future = scene.states_last.new_zeros(*mask.shape, config.future_steps, 2)
+        if len(histories) == 0:
+            return future
+        raw = self.predict_raw(scene, histories) / config.position_scale
+        if config.output == "residual_cv":
+            positions = constant_velocity(histories.last, config.future_steps, config.dt) + raw
+        else:
+            positions = histories.origin[:, None, :] + raw
+        future[histories.batch, histories.vehicle] = positions.to(future.dtype)
+        return future
+
+    def flops(self, n_vehicles: int) -> dict[str, int]:
+        """Matrix-product FLOPs of one scene with ``n_vehicles`` in the graph, by component.
+
+        The ego is one of the vehicles; the other ``n_vehicles − 1`` are predicted, every one
+        with a full history.
+        """
+        raise NotImplementedError
+

@@ -1,0 +1,153 @@
+"""The edge-enhanced graph convolution (EGCN) of SCALE-Net, eqs. 6–8."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+__all__ = ["EGCN", "edge_attention", "normalize_attention"]
+
+
+def edge_attention(edges_norm: torch.Tensor, w_att: torch.Tensor) -> torch.Tensor:
+    """Eq. 6: ``A = Σ_l Ê_l W_att W_attᵀ Ê_lᵀ`` with ``Ê_l = Ê[l, :, :]`` (an N×4 matrix).
+
+    Written as a single matrix product instead of a loop over l. With ``f = W_att.shape[1]``:
+
+    - for ``f ≤ 4``: ``Q[i, (l, a)] = Σ_k Ê[l, i, k] W[k, a]`` stacks every ``Ê_l W`` side by side
+      into an ``N × N·f`` matrix and ``A = Q Qᵀ`` (``2·N³·f`` FLOPs);
+    - for ``f > 4`` the same sum is taken through the 4×4 Gram matrix ``G = W Wᵀ``:
+      ``P[i, (l, k)] = Ê[l, i, k]``, ``A = (P (I ⊗ G)) Pᵀ`` (``8·N³`` FLOPs), which is exact
+      because ``Ê_l W Wᵀ Ê_lᵀ = Ê_l G Ê_lᵀ``.
+
+    Args:
+        edges_norm: ``[..., N, N, 4]`` normalised edge features Ê.
+        w_att: ``[4, f_att]`` attention weights.
+
+    Returns:
+        ``[..., N, N]`` the (symmetric) attention logits A.
+    """
+    n = edges_norm.shape[-2]
+    # [..., l, i, k] -> [..., i, l, k]: row i of P/Q collects vehicle i's edges into every l.
+    by_i = edges_norm.transpose(-3, -2)
+    if w_att.shape[1] <= 4:
+        q = (by_i @ w_att).reshape(*by_i.shape[:-2], n * w_att.shape[1])
+        return q @ q.transpose(-1, -2)
+    gram = w_att @ w_att.transpose(0, 1)
+    p = by_i.reshape(*by_i.shape[:-2], n * 4)
+    pg = (by_i @ gram).reshape(*by_i.shape[:-2], n * 4)
+    return pg @ p.transpose(-1, -2)
+
+
+def normalize_attention(
+    attention: torch.Tensor, valid: torch.Tensor, guard: float = 1e-2, eps: float = 1e-6
+) -> torch.Tensor:
+    """Eq. 7: ``Ã[i, j] = A[i, j] / Σ_l A[i, l]``, guarded against vanishing row sums.
+
+    A's entries can be negative, so a row sum can come arbitrarily close to 0. The denominator is
+    kept away from zero, with its sign, by ``|d| ≥ guard · Σ_l |A[i, l]| + eps``: where the row
+    sum is healthy this is eq. 7 exactly; near a cancellation ``|Ã[i, j]| ≤ 1 / guard``. Rows of
+    invalid vehicles are 0. No NaN or inf can come out for finite input.
+
+    Args:
+        attention: ``[..., N, N]`` A from :func:`edge_attention`.
+        valid: ``[..., N]`` bool.
+        guard: relative floor of the denominator (0 disables it; ``eps`` still applies).
+        eps: absolute floor of the denominator.
+    """
+    row = attention.sum(dim=-1, keepdim=True)
+    floor = guard * attention.abs().sum(dim=-1, keepdim=True) + eps
+    sign = torch.where(row < 0, -1.0, 1.0).to(attention.dtype)
+    denominator = torch.where(row.abs() >= floor, row, sign * floor)
+    return torch.where(valid[..., :, None], attention / denominator, 0.0)
+
+
+class EGCN(nn.Module):
+    """One edge-enhanced graph convolution layer (eqs. 6–8).
+
+    ``H' = tanh(Σ_k A_adj[:, :, k] H W_gcn)`` with ``A_adj = Ê ⊙ Ã`` (Ã broadcast over the 4 edge
+    channels). Because ``W_gcn`` is shared by the channels, ``Σ_k A_adj[:, :, k] = Ã ⊙ Σ_k Ê_k``,
+    so the layer costs one attention product (eq. 6) and one aggregation product.
+
+    Args:
+        in_features: ``f_gcn^{l-1}`` (5 for the first layer: the node features of eq. 1).
+        out_features: ``f_gcn^l``.
+        attention_filters: ``f_att``, the columns of ``W_att``.
+        guard: relative denominator floor of eq. 7, see :func:`normalize_attention`.
+    """
+
+    def __init__(
+        self, in_features: int, out_features: int, attention_filters: int, guard: float = 1e-2
+    ) -> None:
+        super().__init__()
+        if min(in_features, out_features, attention_filters) < 1:
+            raise ValueError(
+                "EGCN sizes must be positive; got in_features="
+                f"{in_features}, out_features={out_features}, attention_filters={attention_filters}"
+            )
+        self.in_features = in_features
+        self.out_features = out_features
+        self.attention_filters = attention_filters
+        self.guard = guard
+        self.w_gcn = nn.Parameter(torch.empty(in_features, out_features))
+        self.w_att = nn.Parameter(torch.empty(4, attention_filters))
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        """Glorot-uniform initialisation of both weight matrices."""
+        nn.init.xavier_uniform_(self.w_gcn)
+        # W_att W_attᵀ enters A quadratically: scale so that Gram entries start near 1/4.
+        nn.init.uniform_(self.w_att, 0.0, 2.0 * math.sqrt(3.0 / (4 * self.attention_filters)))
+
+    def adjacency(self, edges_norm: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """``Σ_k A_adj[:, :, k]`` — the weighted adjacency of eqs. 6–7 summed over channels.
+
+        Args:
+            edges_norm: ``[..., N, N, 4]``. valid: ``[..., N]`` bool.
+
+        Returns:
+            ``[..., N, N]``.
+        """
+        attention = normalize_attention(edge_attention(edges_norm, self.w_att), valid, self.guard)
+        return attention * edges_norm.sum(dim=-1)
+
+    def forward(
+        self,
+        hidden: torch.Tensor,
+        edges_norm: torch.Tensor,
+        valid: torch.Tensor,
+        adjacency: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """Eq. 8 for one layer.
+
+        Args:
+            hidden: ``[..., N, f_in]`` H^{l-1}.
+            edges_norm: ``[..., N, N, 4]`` Ê.
+            valid: ``[..., N]`` bool; invalid rows of the output are 0.
+            adjacency: optionally a precomputed :meth:`adjacency`.
+
+        Returns:
+            ``[..., N, f_out]`` H^l.
+        """
+        if adjacency is None:
+            adjacency = self.adjacency(edges_norm, valid)
+        # Multiply in the cheaper order: the N×N product on the narrower side.
+        if self.out_features <= self.in_features:
+            out = adjacency @ (hidden @ self.w_gcn)
+        else:
+            out = (adjacency @ hidden) @ self.w_gcn
+        return torch.tanh(out) * valid[..., None]
+
+    def flops(self, n: int, graphs: int = 1) -> int:
+        """Matrix-product FLOPs (2 per multiply-add) of one call on ``graphs`` graphs of ``n`` nodes."""
+        f = self.attention_filters
+        once = 0
+        if f <= 4:
+            attention = 2 * n * n * 4 * f + 2 * n**3 * f
+        else:  # the Gram matrix W Wᵀ once per call, then P·G and (P·G)·Pᵀ per graph
+            once = 2 * 16 * f
+            attention = 2 * n * n * 16 + 8 * n**3
+        narrow = min(self.in_features, self.out_features)
+        per_graph = attention + 2 * n * self.in_features * self.out_features + 2 * n * n * narrow
+        return once + graphs * per_graph

@@ -1,0 +1,204 @@
+"""SCALE-Net (EGCN interaction embedding + LSTM encoder-decoder) and V-LSTM (no interaction)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+from torch import nn
+
+from scalenet_sim.graph import EdgeNormalization, SceneTensors, normalize_edges
+from scalenet_sim.models.common import (
+    Activation,
+    Histories,
+    TrajectoryConfig,
+    TrajectoryModel,
+    require_field,
+    lstm_flops,
+    make_activation,
+    make_mlp,
+    mlp_flops,
+    run_encoder,
+    scale_states,
+)
+from scalenet_sim.models.egcn import EGCN
+
+__all__ = ["VLSTM", "ScaleNet", "ScaleNetConfig", "VLSTMConfig"]
+
+DecoderInput = Literal["encoding", "none"]
+
+
+@dataclass(frozen=True)
+class VLSTMConfig(TrajectoryConfig):
+    """The LSTM encoder-decoder of SCALE-Net's trajectory predictor (paper Sec. V)."""
+
+    encoder_hidden: int = 256
+    """Encoder LSTM state size (paper: 256)."""
+    decoder_hidden: int = 256
+    """Decoder LSTM state size (paper: 256). When equal to ``encoder_hidden`` the decoder starts
+    from the encoder's final state, otherwise from zeros."""
+    decoder_input: DecoderInput = "encoding"
+    """Decoder input at every future step: ``"encoding"`` — the encoder's final hidden state
+    (repeated); ``"none"`` — nothing (a constant zero), the encoding reaches the decoder only
+    through its initial state. The paper leaves this open."""
+    decoder_activation: Activation = "relu"
+    """Applied to the decoder outputs before the MLP (the paper's "ReLU activation")."""
+    mlp_hidden: tuple[int, ...] = (128,)
+    """Hidden sizes of the output MLP (decoder output → … → 2 per future step)."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for name in ("encoder_hidden", "decoder_hidden"):
+            require_field(self, name, getattr(self, name) >= 1, "a positive integer")
+        require_field(self, "mlp_hidden", all(h >= 1 for h in self.mlp_hidden), "positive integers")
+        self._check_choice("decoder_input")
+        self._check_choice("decoder_activation")
+
+
+@dataclass(frozen=True)
+class ScaleNetConfig(VLSTMConfig):
+    """SCALE-Net: three EGCN layers + batch norm feeding the V-LSTM encoder-decoder."""
+
+    gcn_features: tuple[int, ...] = (32, 32, 32)
+    """f_gcn of each EGCN layer (the paper uses three; its Fig. 2 with the sizes is not in the
+    text). f_gcn^0 = 5, the node features."""
+    attention_filters: tuple[int, ...] = (8, 8, 8)
+    """f_att of each EGCN layer (columns of W_att)."""
+    edge_normalization: EdgeNormalization = "row_sum"
+    """Row normalisation Ê of the edges, see :func:`scalenet_sim.graph.normalize_edges`."""
+    attention_guard: float = 1e-2
+    """Relative floor of eq. 7's denominator, see :func:`scalenet_sim.models.egcn.normalize_attention`."""
+    batch_norm: bool = True
+    """Batch normalisation (over the valid vehicles) after the last EGCN layer, as in the paper."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        require_field(self, "gcn_features", len(self.gcn_features) >= 1, "at least one layer size")
+        require_field(
+            self,
+            "attention_filters",
+            len(self.attention_filters) == len(self.gcn_features),
+            f"one value per EGCN layer ({len(self.gcn_features)})",
+        )
+        require_field(self, "attention_guard", self.attention_guard >= 0, "a number >= 0")
+        self._check_choice("edge_normalization")
+
+
+class _Seq2Seq(TrajectoryModel):
+    """The encoder-decoder shared by V-LSTM and SCALE-Net; subclasses add per-step features."""
+
+    config: VLSTMConfig
+
+    def __init__(self, config: VLSTMConfig, extra_features: int) -> None:
+        super().__init__(config)
+        self.encoder = nn.LSTM(5 + extra_features, config.encoder_hidden, batch_first=True)
+        decoder_in = config.encoder_hidden if config.decoder_input == "encoding" else 1
+        self.decoder = nn.LSTM(decoder_in, config.decoder_hidden, batch_first=True)
+        self.decoder_activation = make_activation(config.decoder_activation)
+        self.mlp_sizes = (config.decoder_hidden, *config.mlp_hidden, 2)
+        self.mlp = make_mlp(self.mlp_sizes)
+
+    def step_features(self, scene: SceneTensors, histories: Histories) -> torch.Tensor | None:
+        """Extra encoder inputs ``[M, T, F]`` per history step (none for V-LSTM)."""
+        return None
+
+    def predict_raw(self, scene: SceneTensors, histories: Histories) -> torch.Tensor:
+        config = self.config
+        inputs = scale_states(histories.own, config)
+        extra = self.step_features(scene, histories)
+        if extra is not None:
+            inputs = torch.cat((inputs, extra), dim=-1)
+        h, c = run_encoder(self.encoder, inputs, histories.lengths)
+        steps = config.future_steps
+        if config.decoder_input == "encoding":
+            dec_in = h[:, None, :].expand(-1, steps, -1)
+        else:
+            dec_in = h.new_zeros(len(h), steps, 1)
+        if config.decoder_hidden == config.encoder_hidden:
+            out, _ = self.decoder(dec_in, (h[None], c[None]))
+        else:
+            out, _ = self.decoder(dec_in)
+        return self.mlp(self.decoder_activation(out))
+
+    def _seq2seq_flops(self, targets: int) -> dict[str, int]:
+        config = self.config
+        return {
+            "encoder": lstm_flops(
+                self.encoder.input_size, config.encoder_hidden, targets, config.history_steps
+            ),
+            "decoder": lstm_flops(
+                self.decoder.input_size, config.decoder_hidden, targets, config.future_steps
+            ),
+            "mlp": mlp_flops(self.mlp_sizes, targets * config.future_steps),
+        }
+
+    def flops(self, n_vehicles: int) -> dict[str, int]:
+        return self._seq2seq_flops(max(n_vehicles - 1, 0))
+
+
+class VLSTM(_Seq2Seq):
+    """V-LSTM: each vehicle's own history through the LSTM encoder-decoder, no interaction.
+
+    The paper's non-scalable baseline. Batched over vehicles here; the paper runs it once per
+    vehicle (the latency benchmark measures both).
+    """
+
+    model_type = "vlstm"
+    config_class = VLSTMConfig
+
+    def __init__(self, config: VLSTMConfig | None = None) -> None:
+        super().__init__(config or VLSTMConfig(), extra_features=0)
+
+
+class ScaleNet(_Seq2Seq):
+    """SCALE-Net: EGCN interaction embedding (eqs. 6–8) + LSTM encoder-decoder (Sec. V).
+
+    At every history step t, the graph of that step goes through the EGCN layers (all steps and
+    scenes in one batched product per layer) and a batch normalisation over the valid vehicles.
+    Each target's encoder input at step t is its own-frame state concatenated with its row of
+    H^L(t). Only the target vehicles run through the LSTMs, so the recurrent cost is proportional
+    to the number of valid vehicles, not to the padded slots.
+    """
+
+    model_type = "scalenet"
+    config_class = ScaleNetConfig
+    config: ScaleNetConfig
+
+    def __init__(self, config: ScaleNetConfig | None = None) -> None:
+        config = config or ScaleNetConfig()
+        super().__init__(config, extra_features=config.gcn_features[-1])
+        sizes = (5, *config.gcn_features)
+        self.egcn = nn.ModuleList(
+            EGCN(a, b, f, guard=config.attention_guard)
+            for a, b, f in zip(sizes[:-1], sizes[1:], config.attention_filters, strict=True)
+        )
+        self.norm = nn.BatchNorm1d(config.gcn_features[-1]) if config.batch_norm else None
+
+    def interaction(self, scene: SceneTensors) -> torch.Tensor:
+        """H^L of every vehicle at every history step, ``[B, T, N, f_gcn^L]`` (0 where invalid)."""
+        b, t, n, _ = scene.nodes.shape
+        valid = scene.valid.reshape(b * t, n)
+        edges = normalize_edges(
+            scene.edges.reshape(b * t, n, n, 4), valid, self.config.edge_normalization
+        )
+        hidden = scale_states(scene.nodes.reshape(b * t, n, 5), self.config)
+        for layer in self.egcn:
+            hidden = layer(hidden, edges, valid)
+        if self.norm is not None and (not self.training or int(valid.sum()) > 1):
+            normed = torch.zeros_like(hidden)
+            normed[valid] = self.norm(hidden[valid])
+            hidden = normed
+        return hidden.reshape(b, t, n, -1)
+
+    def step_features(self, scene: SceneTensors, histories: Histories) -> torch.Tensor:
+        interaction = self.interaction(scene)[histories.batch, :, histories.vehicle]
+        steps = torch.arange(interaction.shape[1], device=interaction.device)
+        in_run = steps[None, :] >= (interaction.shape[1] - histories.lengths)[:, None]
+        return interaction * in_run[..., None]
+
+    def flops(self, n_vehicles: int) -> dict[str, int]:
+        steps = self.config.history_steps
+        counts = {"egcn": sum(g.flops(n_vehicles, graphs=steps) for g in self.egcn)}
+        counts.update(self._seq2seq_flops(max(n_vehicles - 1, 0)))
+        return counts

@@ -1,0 +1,281 @@
+"""One API for every trajectory predictor: constant velocity, V-LSTM, CS-LSTM and SCALE-Net.
+
+>>> predictor = load_predictor("cv")
+>>> prediction = predictor.predict(states, valid, ego=0)   # doctest: +SKIP
+>>> prediction.future.shape, prediction.valid.shape        # doctest: +SKIP
+((N, 8, 2), (N,))
+
+``states[T, N, 5]`` are world-frame (x, y, vx, vy, heading) over the T = 8 history steps (3.5 s
+at 0.5 s), ``valid[T, N]`` says which slots were observed. ``Prediction.future[n, k]`` is vehicle
+n's position at +0.5·(k+1) s in the ego frame of the last history step (origin at the ego, x
+along its heading), metres. ``Prediction.valid[n]`` is False for the ego, for vehicles farther
+than the predictor's radius from the ego at the last step, and for vehicles not observed at the
+last step; their ``future`` is 0.
+
+Partial histories: a vehicle observed at the last step but only for its last L < T steps (it
+just appeared, or re-appeared after a gap) *is* predicted, from those L steps: the recurrent
+models run over exactly L steps, constant velocity uses its last state, and its own frame starts
+at its first position of the run. Observations before a gap are ignored.
+"""
+
+from __future__ import annotations
+
+import os
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from scalenet_sim.checkpoint import CheckpointInfo, load_checkpoint
+from scalenet_sim.graph import SceneTensors, _as_batch, scene_tensors
+from scalenet_sim.models import MODEL_TYPES, TrajectoryModel, build_model
+from scalenet_sim.models.common import constant_velocity
+
+__all__ = [
+    "SHIPPED_CHECKPOINTS",
+    "ConstantVelocityPredictor",
+    "NeuralPredictor",
+    "Prediction",
+    "Predictor",
+    "available_predictors",
+    "load_predictor",
+    "register_predictor",
+]
+
+#: Directory of the checkpoints shipped inside the package, one sub-directory per model name.
+SHIPPED_CHECKPOINTS = Path(__file__).resolve().parent / "checkpoints"
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """Predicted futures of one scene.
+
+    Attributes:
+        future: ``[N, F, 2]`` float32 positions at +dt … +F·dt in the last-step ego frame [m].
+        valid: ``[N]`` bool, which rows of ``future`` are predictions.
+    """
+
+    future: np.ndarray
+    valid: np.ndarray
+
+
+class Predictor(ABC):
+    """Base class: subclasses implement :meth:`predict_tensors` on a batch of scene tensors.
+
+    Args:
+        radius: sensing radius [m] around the ego at the last step; farther vehicles are neither
+            predicted nor used as context.
+    """
+
+    name: str = "predictor"
+    history_steps: int = 8
+    future_steps: int = 8
+    dt: float = 0.5
+
+    def __init__(self, radius: float = 50.0) -> None:
+        if not radius > 0:
+            raise ValueError(f"radius must be a positive number of metres; got {radius!r}")
+        self.radius = float(radius)
+
+    @abstractmethod
+    def predict_tensors(self, scene: SceneTensors) -> torch.Tensor:
+        """``[B, N, F, 2]`` futures for the targets of ``scene`` (0 elsewhere)."""
+
+    def scene_tensors(
+        self,
+        states: np.ndarray | Sequence[np.ndarray],
+        valid: np.ndarray | Sequence[np.ndarray],
+        ego: int | Sequence[int] | np.ndarray = 0,
+        *,
+        single: bool = False,
+    ) -> tuple[SceneTensors, np.ndarray]:
+        """Validate and pad a batch; returns the tensors and each scene's vehicle count."""
+        padded_states, padded_valid, egos, n_vehicles = _as_batch(
+            states, valid, ego, self.radius, single=single
+        )
+        if padded_states.shape[1] != self.history_steps:
+            raise ValueError(
+                f"{self.name} predicts from T = {self.history_steps} history steps "
+                f"({(self.history_steps - 1) * self.dt:g} s at {self.dt:g} s); got states with "
+                f"T = {padded_states.shape[1]}"
+            )
+        scene = scene_tensors(
+            torch.from_numpy(padded_states), torch.from_numpy(padded_valid),
+            torch.from_numpy(egos), self.radius,
+        )
+        return scene, n_vehicles
+
+    def predict_batch(
+        self,
+        states: np.ndarray | Sequence[np.ndarray],
+        valid: np.ndarray | Sequence[np.ndarray],
+        ego: int | Sequence[int] | np.ndarray = 0,
+    ) -> list[Prediction]:
+        """Predict B scenes in one call.
+
+        Args:
+            states: ``[B, T, N, 5]`` or a sequence of B ``[T, N_b, 5]`` world-frame arrays.
+            valid: matching bool ``[B, T, N]`` or sequence of ``[T, N_b]``.
+            ego: one ego index for all scenes or one per scene.
+
+        Returns:
+            One :class:`Prediction` per scene, with that scene's own N.
+        """
+        return self._predict(states, valid, ego, single=False)
+
+    def _predict(
+        self,
+        states: np.ndarray | Sequence[np.ndarray],
+        valid: np.ndarray | Sequence[np.ndarray],
+        ego: int | Sequence[int] | np.ndarray,
+        *,
+        single: bool,
+    ) -> list[Prediction]:
+        scene, n_vehicles = self.scene_tensors(states, valid, ego, single=single)
+        with torch.inference_mode():
+            future = self.predict_tensors(scene).float().cpu().numpy()
+        target = scene.target.numpy()
+        return [
+            Prediction(future=future[b, :n], valid=target[b, :n].copy())
+            for b, n in enumerate(n_vehicles.tolist())
+        ]
+
+    def predict(self, states: np.ndarray, valid: np.ndarray, ego: int = 0) -> Prediction:
+        """Predict one scene (``states[T, N, 5]``, ``valid[T, N]``); see the module docstring."""
+        if not isinstance(states, np.ndarray) or states.ndim != 3:
+            raise ValueError(
+                "states must be a float array of shape [T, N, 5] (x, y, vx, vy, heading); got "
+                f"{getattr(states, 'shape', type(states).__name__)} — use predict_batch for batches"
+            )
+        return self._predict([states], [valid], [ego], single=True)[0]
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(name={self.name!r}, radius={self.radius:g})"
+
+
+class ConstantVelocityPredictor(Predictor):
+    """Every vehicle keeps its last velocity: ``p(t + k·dt) = p(t) + v(t) · k·dt``."""
+
+    name = "cv"
+
+    def predict_tensors(self, scene: SceneTensors) -> torch.Tensor:
+        future = constant_velocity(scene.states_last[:, -1], self.future_steps, self.dt)
+        return future * scene.target[..., None, None]
+
+
+class NeuralPredictor(Predictor):
+    """A learned :class:`TrajectoryModel` behind the predictor API.
+
+    Args:
+        model: the network (put in eval mode).
+        info: the checkpoint it came from, if any (``info.metadata`` has its provenance).
+        device: where to run it.
+        radius: sensing radius [m].
+    """
+
+    def __init__(
+        self,
+        model: TrajectoryModel,
+        info: CheckpointInfo | None = None,
+        device: str | torch.device = "cpu",
+        radius: float = 50.0,
+    ) -> None:
+        super().__init__(radius)
+        self.device = torch.device(device)
+        self.model = model.to(self.device).eval()
+        self.info = info
+        self.name = model.model_type
+        self.history_steps = model.config.history_steps
+        self.future_steps = model.config.future_steps
+        self.dt = model.config.dt
+
+    def predict_tensors(self, scene: SceneTensors) -> torch.Tensor:
+        return self.model(scene.to(self.device))
+
+
+PredictorFactory = Callable[..., Predictor]
+_REGISTRY: dict[str, PredictorFactory] = {}
+
+
+def register_predictor(name: str, factory: PredictorFactory) -> None:
+    """Make ``load_predictor(name, pretrained=..., device=..., radius=...)`` build a predictor.
+
+    Raises:
+        ValueError: if the name is taken.
+    """
+    if name in _REGISTRY:
+        raise ValueError(f"a predictor named {name!r} is already registered")
+    _REGISTRY[name] = factory
+
+
+def available_predictors() -> list[str]:
+    """The registered predictor names."""
+    return sorted(_REGISTRY)
+
+
+def _learned_factory(model_type: str) -> PredictorFactory:
+    def factory(
+        pretrained: bool = True, device: str | torch.device = "cpu", radius: float = 50.0
+    ) -> Predictor:
+        if not pretrained:
+            return NeuralPredictor(build_model(model_type), device=device, radius=radius)
+        path = SHIPPED_CHECKPOINTS / model_type
+        if not (path / "config.json").is_file():
+            raise FileNotFoundError(
+                f"no trained {model_type!r} checkpoint is shipped with this version of "
+                f"scalenet-sim (looked in {path}); pass pretrained=False for initialised weights, "
+                "or the path of a checkpoint directory you trained"
+            )
+        model, info = load_checkpoint(path, device)
+        return NeuralPredictor(model, info, device=device, radius=radius)
+
+    return factory
+
+
+register_predictor("cv", lambda pretrained=True, device="cpu", radius=50.0: (
+    ConstantVelocityPredictor(radius=radius)
+))
+for _model_type in MODEL_TYPES:
+    register_predictor(_model_type, _learned_factory(_model_type))
+
+
+def load_predictor(
+    name_or_path: str | os.PathLike[str] | Predictor,
+    pretrained: bool = True,
+    *,
+    device: str | torch.device = "cpu",
+    radius: float = 50.0,
+    **kwargs: Any,
+) -> Predictor:
+    """Get a predictor by registered name, checkpoint path, or pass one through.
+
+    Args:
+        name_or_path: ``"cv"``, ``"vlstm"``, ``"cslstm"``, ``"scalenet"`` (or another registered
+            name), a checkpoint directory (or its ``config.json``), or a :class:`Predictor`.
+        pretrained: for learned names, load the shipped trained weights (``False``: fresh
+            initialisation). Ignored for paths and for ``"cv"``.
+        device: ``"cpu"`` or ``"cuda"``.
+        radius: sensing radius [m].
+        **kwargs: passed to a registered factory.
+
+    Raises:
+        ValueError: the name is neither registered nor an existing path.
+        FileNotFoundError: a learned name with ``pretrained=True`` has no shipped checkpoint.
+        scalenet_sim.checkpoint.CheckpointError: the checkpoint is foreign, corrupt or mismatched.
+    """
+    if isinstance(name_or_path, Predictor):
+        return name_or_path
+    if isinstance(name_or_path, str) and name_or_path in _REGISTRY:
+        return _REGISTRY[name_or_path](pretrained=pretrained, device=device, radius=radius, **kwargs)
+    path = Path(name_or_path)
+    if path.exists():
+        model, info = load_checkpoint(path, device)
+        return NeuralPredictor(model, info, device=device, radius=radius)
+    raise ValueError(
+        f"unknown predictor {str(name_or_path)!r}: expected one of {available_predictors()} or the "
+        "path of a checkpoint directory"
+    )

@@ -1,0 +1,124 @@
+"""EGCN, eqs. 6–8: small cases computed by hand (explicit loops), the guard, masks, FLOPs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+from scalenet_sim.models.egcn import EGCN, edge_attention, normalize_attention
+
+
+def _edges(rng: np.random.Generator, n: int) -> np.ndarray:
+    e = rng.uniform(0.0, 1.0, (n, n, 4))
+    return e / e.sum(axis=1, keepdims=True)
+
+
+def _eq6_by_loops(e_hat: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """A = Σ_l Ê_l W Wᵀ Ê_lᵀ written as the paper writes it: a loop over l, then over i, j."""
+    n = e_hat.shape[0]
+    a = np.zeros((n, n))
+    for l in range(n):
+        e_l = e_hat[l]  # N × 4
+        for i in range(n):
+            for j in range(n):
+                a[i, j] += e_l[i] @ w @ w.T @ e_l[j]
+    return a
+
+
+@pytest.mark.parametrize("f_att", [1, 3, 4, 5, 8])
+def test_eq6_one_matrix_product_equals_the_sum_over_l(f_att: int) -> None:
+    rng = np.random.default_rng(f_att)
+    e_hat = _edges(rng, 4)
+    w = rng.normal(size=(4, f_att))
+    got = edge_attention(torch.from_numpy(e_hat), torch.from_numpy(w)).numpy()
+    np.testing.assert_allclose(got, _eq6_by_loops(e_hat, w), rtol=1e-10, atol=1e-12)
+
+
+def test_eq6_batched_over_leading_axes() -> None:
+    rng = np.random.default_rng(0)
+    e_hat = np.stack([_edges(rng, 3) for _ in range(6)]).reshape(2, 3, 3, 3, 4)
+    w = rng.normal(size=(4, 6))
+    got = edge_attention(torch.from_numpy(e_hat), torch.from_numpy(w)).numpy()
+    for index in np.ndindex(2, 3):
+        np.testing.assert_allclose(got[index], _eq6_by_loops(e_hat[index], w), rtol=1e-10)
+
+
+def test_eq7_row_normalisation_by_hand() -> None:
+    a = torch.tensor([[1.0, 3.0, 4.0], [2.0, -1.0, 1.0], [0.0, 0.0, 0.0]], dtype=torch.float64)
+    valid = torch.tensor([True, True, False])
+    got = normalize_attention(a, valid, guard=0.0).numpy()
+    np.testing.assert_allclose(got[0], [1 / 8, 3 / 8, 4 / 8])
+    np.testing.assert_allclose(got[1], [1.0, -0.5, 0.5])
+    np.testing.assert_array_equal(got[2], 0.0)  # invalid row
+
+
+def test_eq7_guard_keeps_vanishing_row_sums_finite() -> None:
+    # Row 0 sums to exactly 0, row 1 to 1e-12: both would explode without the guard.
+    a = torch.tensor([[1.0, -1.0, 0.0], [0.5, -0.5, 1e-12], [1.0, 1.0, 2.0]], dtype=torch.float64)
+    got = normalize_attention(a, torch.ones(3, dtype=torch.bool), guard=1e-2)
+    assert torch.isfinite(got).all()
+    # |Ã| ≤ 1 / guard near a cancellation, and eq. 7 is exact on the healthy row.
+    assert got[:2].abs().max() <= 1 / 1e-2 + 1e-9
+    np.testing.assert_allclose(got[2].numpy(), [0.25, 0.25, 0.5])
+    # The sign of the denominator is kept.
+    b = torch.tensor([[1.0, -1.0 - 1e-9]], dtype=torch.float64)
+    assert normalize_attention(b, torch.ones(1, dtype=torch.bool))[0, 0] < 0
+
+
+def test_eq7_no_nan_for_adversarial_weights() -> None:
+    rng = np.random.default_rng(3)
+    layer = EGCN(5, 8, 4).double()
+    for _ in range(50):
+        with torch.no_grad():
+            layer.w_att.copy_(torch.from_numpy(rng.normal(size=(4, 4)) * 10))
+        e_hat = torch.from_numpy(_edges(rng, 6))
+        valid = torch.from_numpy(rng.random(6) < 0.7)
+        out = layer(torch.from_numpy(rng.normal(size=(6, 5))), e_hat * valid[:, None, None], valid)
+        assert torch.isfinite(out).all()
+
+
+def test_eq8_layer_by_hand() -> None:
+    rng = np.random.default_rng(7)
+    n, f_in, f_out, f_att = 4, 5, 3, 2
+    e_hat = _edges(rng, n)
+    h = rng.normal(size=(n, f_in))
+    layer = EGCN(f_in, f_out, f_att).double()
+    w_gcn = layer.w_gcn.detach().numpy()
+    w_att = layer.w_att.detach().numpy()
+    # Eq. 6, eq. 7 (no cancellation here: all entries of A are positive with W_att ≥ 0).
+    a = _eq6_by_loops(e_hat, w_att)
+    a_tilde = a / a.sum(axis=1, keepdims=True)
+    # A_adj = Ê ⊙ Ã, then eq. 8: tanh(Σ_k A_adj[:, :, k] H W).
+    a_adj = e_hat * a_tilde[:, :, None]
+    expected = np.tanh(sum(a_adj[:, :, k] @ h @ w_gcn for k in range(4)))
+    got = layer(torch.from_numpy(h), torch.from_numpy(e_hat), torch.ones(n, dtype=torch.bool))
+    np.testing.assert_allclose(got.detach().numpy(), expected, rtol=1e-10)
+
+
+def test_masks_zero_invalid_rows_and_padding_changes_nothing() -> None:
+    rng = np.random.default_rng(11)
+    layer = EGCN(5, 6, 3).double()
+    e_hat = torch.from_numpy(_edges(rng, 3))
+    h = torch.from_numpy(rng.normal(size=(3, 5)))
+    ones = torch.ones(3, dtype=torch.bool)
+    base = layer(h, e_hat, ones)
+    # Two padded slots with zero edges and garbage features.
+    e_pad = torch.zeros(5, 5, 4, dtype=torch.float64)
+    e_pad[:3, :3] = e_hat
+    h_pad = torch.cat((h, torch.full((2, 5), 1e3, dtype=torch.float64)))
+    valid = torch.tensor([True, True, True, False, False])
+    padded = layer(h_pad, e_pad, valid)
+    np.testing.assert_allclose(padded[:3].detach().numpy(), base.detach().numpy(), rtol=1e-12)
+    np.testing.assert_array_equal(padded[3:].detach().numpy(), 0.0)
+
+
+@pytest.mark.parametrize(("f_in", "f_out", "f_att"), [(5, 32, 8), (32, 16, 4), (16, 16, 2)])
+def test_flop_count_matches_torch_counter(f_in: int, f_out: int, f_att: int) -> None:
+    n = 9
+    layer = EGCN(f_in, f_out, f_att)
+    e_hat = torch.rand(n, n, 4)
+    with FlopCounterMode(display=False) as counter:
+        layer(torch.rand(n, f_in), e_hat, torch.ones(n, dtype=torch.bool))
+    assert counter.get_total_flops() == layer.flops(n)
