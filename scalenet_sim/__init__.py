@@ -8,8 +8,8 @@ from __future__ import annotations
 
 __version__ = "0.1.0"
 
-from scalenet_sim.graph import SceneGraph, build_scene_graph, build_scene_graph_batch  # noqa: E402
-from scalenet_sim.predictors import Prediction, Predictor, load_predictor  # noqa: E402
+from scalenet_sim.graph import SceneGraph, build_scene_graph, build_scene_graph_batch
+from scalenet_sim.predictors import Prediction, Predictor, load_predictor
 
 __all__ = [
     "Prediction",

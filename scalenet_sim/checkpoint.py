@@ -207,7 +207,9 @@ def load_checkpoint(
     try:
         tensors = load_file(str(weights_path))
     except (SafetensorError, OSError, ValueError) as error:
-        raise CheckpointError(f"{weights_path}: not a readable safetensors file ({error})") from None
+        raise CheckpointError(
+            f"{weights_path}: not a readable safetensors file ({error})"
+        ) from None
     expected = model.state_dict()
     missing = sorted(set(expected) - set(tensors))
     unexpected = sorted(set(tensors) - set(expected))

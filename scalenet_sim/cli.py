@@ -40,11 +40,13 @@ def build_parser() -> argparse.ArgumentParser:
             "Simulates highway-v0 (10 Hz simulation, 2 Hz policy: one step = 0.5 s), records 3.5 s "
             "of every vehicle, builds the SCALE-Net graph, predicts the next 4 s with each "
             "predictor, simulates those 4 s and prints each predictor's error against them. A "
-            "learned predictor without a shipped checkpoint runs with untrained weights and says so."
+            "learned predictor without a shipped checkpoint runs with untrained weights and says "
+            "so."
         ),
     )
     demo.add_argument(
-        "--predictors", default="cv,scalenet",
+        "--predictors",
+        default="cv,scalenet",
         help="comma-separated predictor names or checkpoint paths (default: cv,scalenet)",
     )
     demo.add_argument("--vehicles", type=int, default=50, help="highway-env vehicles_count")

@@ -76,20 +76,27 @@ def run_demo(
     history, history_valid = states[:8], valid[:8]
     graph = build_scene_graph(history, history_valid, ego=ego, radius=50.0)
     in_graph = graph.valid[-1]
-    say(f"highway-v0, seed {seed}: {valid.shape[1]} vehicles seen, {int(in_graph.sum())} within "
-        f"50 m of the ego at t = 3.5 s (the ego is slot {ego})")
-    say(f"graph: nodes {graph.nodes.shape}, edges {graph.edges.shape}, "
-        f"ego-frame nodes at the last step:")
+    say(
+        f"highway-v0, seed {seed}: {valid.shape[1]} vehicles seen, {int(in_graph.sum())} within "
+        f"50 m of the ego at t = 3.5 s (the ego is slot {ego})"
+    )
+    say(
+        f"graph: nodes {graph.nodes.shape}, edges {graph.edges.shape}, "
+        f"ego-frame nodes at the last step:"
+    )
     for n in np.flatnonzero(in_graph)[:6]:
         x, y, vx, vy, heading = graph.nodes[-1, n]
-        say(f"  vehicle {n:3d}: x {x:7.2f} m  y {y:6.2f} m  vx {vx:6.2f} m/s  vy {vy:5.2f} m/s  "
-            f"heading {heading:+.3f} rad")
+        say(
+            f"  vehicle {n:3d}: x {x:7.2f} m  y {y:6.2f} m  vx {vx:6.2f} m/s  vy {vy:5.2f} m/s  "
+            f"heading {heading:+.3f} rad"
+        )
     # Ground truth in the last-step ego frame, for vehicles observed over the whole future.
     ego_last = history[-1, ego]
     cos, sin = np.cos(ego_last[4]), np.sin(ego_last[4])
     rel = states[8:, :, :2] - ego_last[:2]
-    truth = np.stack((cos * rel[..., 0] + sin * rel[..., 1], -sin * rel[..., 0] + cos * rel[..., 1]),
-                     axis=-1).transpose(1, 0, 2)  # [N, 8, 2]
+    truth = np.stack(
+        (cos * rel[..., 0] + sin * rel[..., 1], -sin * rel[..., 0] + cos * rel[..., 1]), axis=-1
+    ).transpose(1, 0, 2)  # [N, 8, 2]
     ade, fde, latency = {}, {}, {}
     predicted = 0
     for name, predictor, note in loaded:
@@ -100,8 +107,9 @@ def run_demo(
         predicted = int(scored.sum())
         error = np.linalg.norm(prediction.future[scored] - truth[scored], axis=-1)
         ade[name], fde[name] = float(error.mean()), float(error[:, -1].mean())
-        say(f"{name}{note}: predicted {int(prediction.valid.sum())} vehicles in "
+        say(
+            f"{name}{note}: predicted {int(prediction.valid.sum())} vehicles in "
             f"{latency[name]:.1f} ms; over the {predicted} observed for the next 4 s: "
-            f"ADE {ade[name]:.2f} m, FDE@4s {fde[name]:.2f} m")
+            f"ADE {ade[name]:.2f} m, FDE@4s {fde[name]:.2f} m"
+        )
     return DemoResult(int(in_graph.sum()), predicted, ade, fde, latency)
-

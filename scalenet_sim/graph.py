@@ -159,7 +159,8 @@ def pad_scenes(
         n = np.shape(s)[1]
         if np.shape(v) != (t, n):
             raise ValueError(
-                f"valid of scene {b} must have shape {(t, n)} to match its states; got {np.shape(v)}"
+                f"valid of scene {b} must have shape {(t, n)} to match its states; "
+                f"got {np.shape(v)}"
             )
         out_states[b, :, :n] = np.where(np.asarray(v)[..., None], s, 0.0)
         out_valid[b, :, :n] = v
@@ -459,7 +460,9 @@ def build_scene_graph_batch(
         states, valid, ego, radius, single=single
     )
     tensors = scene_tensors(
-        torch.from_numpy(padded_states), torch.from_numpy(padded_valid), torch.from_numpy(egos),
+        torch.from_numpy(padded_states),
+        torch.from_numpy(padded_valid),
+        torch.from_numpy(egos),
         float(radius),
     )
     normalized = normalize_edges(tensors.edges, tensors.valid, "row_sum")
@@ -495,4 +498,3 @@ def build_scene_graph(
     if not isinstance(states, np.ndarray) or states.ndim != 3:
         validate_scene(states, valid, ego, radius)  # raises with the precise message
     return build_scene_graph_batch([states], [valid], [ego], radius, single=True).scene(0)
-

@@ -104,8 +104,10 @@ class Predictor(ABC):
                 f"T = {padded_states.shape[1]}"
             )
         scene = scene_tensors(
-            torch.from_numpy(padded_states), torch.from_numpy(padded_valid),
-            torch.from_numpy(egos), self.radius,
+            torch.from_numpy(padded_states),
+            torch.from_numpy(padded_valid),
+            torch.from_numpy(egos),
+            self.radius,
         )
         return scene, n_vehicles
 
@@ -163,6 +165,7 @@ class ConstantVelocityPredictor(Predictor):
     name = "cv"
 
     def predict_tensors(self, scene: SceneTensors) -> torch.Tensor:
+        """Extrapolate every target's last state."""
         future = constant_velocity(scene.states_last[:, -1], self.future_steps, self.dt)
         return future * scene.target[..., None, None]
 
@@ -194,6 +197,7 @@ class NeuralPredictor(Predictor):
         self.dt = model.config.dt
 
     def predict_tensors(self, scene: SceneTensors) -> torch.Tensor:
+        """Run the network on the scene."""
         return self.model(scene.to(self.device))
 
 
@@ -236,9 +240,10 @@ def _learned_factory(model_type: str) -> PredictorFactory:
     return factory
 
 
-register_predictor("cv", lambda pretrained=True, device="cpu", radius=50.0: (
-    ConstantVelocityPredictor(radius=radius)
-))
+register_predictor(
+    "cv",
+    lambda pretrained=True, device="cpu", radius=50.0: ConstantVelocityPredictor(radius=radius),
+)
 for _model_type in MODEL_TYPES:
     register_predictor(_model_type, _learned_factory(_model_type))
 
@@ -270,7 +275,8 @@ def load_predictor(
     if isinstance(name_or_path, Predictor):
         return name_or_path
     if isinstance(name_or_path, str) and name_or_path in _REGISTRY:
-        return _REGISTRY[name_or_path](pretrained=pretrained, device=device, radius=radius, **kwargs)
+        factory = _REGISTRY[name_or_path]
+        return factory(pretrained=pretrained, device=device, radius=radius, **kwargs)
     path = Path(name_or_path)
     if path.exists():
         model, info = load_checkpoint(path, device)

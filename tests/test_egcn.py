@@ -7,7 +7,12 @@ import pytest
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from scalenet_sim.models.egcn import EGCN, edge_attention, normalize_attention
+from scalenet_sim.models.egcn import (
+    EGCN,
+    edge_attention,
+    normalize_attention,
+    stacked_edge_attention,
+)
 
 
 def _edges(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -19,8 +24,8 @@ def _eq6_by_loops(e_hat: np.ndarray, w: np.ndarray) -> np.ndarray:
     """A = Σ_l Ê_l W Wᵀ Ê_lᵀ written as the paper writes it: a loop over l, then over i, j."""
     n = e_hat.shape[0]
     a = np.zeros((n, n))
-    for l in range(n):
-        e_l = e_hat[l]  # N × 4
+    for row in range(n):
+        e_l = e_hat[row]  # Ê_l, N × 4
         for i in range(n):
             for j in range(n):
                 a[i, j] += e_l[i] @ w @ w.T @ e_l[j]
@@ -122,3 +127,16 @@ def test_flop_count_matches_torch_counter(f_in: int, f_out: int, f_att: int) -> 
     with FlopCounterMode(display=False) as counter:
         layer(torch.rand(n, f_in), e_hat, torch.ones(n, dtype=torch.bool))
     assert counter.get_total_flops() == layer.flops(n)
+
+
+def test_stacked_attention_of_several_layers_equals_each_layer() -> None:
+    rng = np.random.default_rng(5)
+    e_hat = torch.from_numpy(np.stack([_edges(rng, 5) for _ in range(3)]))  # 3 graphs
+    weights = [torch.from_numpy(rng.normal(size=(4, f))) for f in (2, 4, 7)]
+    stacked = stacked_edge_attention(e_hat, weights)
+    assert stacked.shape == (3, 3, 5, 5)
+    for layer, w in enumerate(weights):
+        for g in range(3):
+            np.testing.assert_allclose(
+                stacked[layer, g].numpy(), _eq6_by_loops(e_hat[g].numpy(), w.numpy()), rtol=1e-10
+            )

@@ -16,11 +16,19 @@ def _by_hand_scene() -> tuple[np.ndarray, np.ndarray]:
     states = np.array(
         [
             # t = 0: ego at (1, 2) heading 0
-            [[1.0, 2.0, 10.0, 0.0, 0.0], [11.0, 2.0, 8.0, 0.0, 0.0],
-             [1.0, 6.0, 12.0, 1.0, 0.1], [0.0, 0.0, 0.0, 0.0, 0.0]],
+            [
+                [1.0, 2.0, 10.0, 0.0, 0.0],
+                [11.0, 2.0, 8.0, 0.0, 0.0],
+                [1.0, 6.0, 12.0, 1.0, 0.1],
+                [0.0, 0.0, 0.0, 0.0, 0.0],
+            ],
             # t = 1: ego at (0, 0) heading π/2 (its x axis is the world's +y)
-            [[0.0, 0.0, 0.0, 10.0, math.pi / 2], [0.0, 10.0, 0.0, 8.0, math.pi / 2],
-             [-4.0, 0.0, -1.0, 12.0, math.pi / 2 + 0.1], [3.0, 4.0, 2.0, 0.0, 0.0]],
+            [
+                [0.0, 0.0, 0.0, 10.0, math.pi / 2],
+                [0.0, 10.0, 0.0, 8.0, math.pi / 2],
+                [-4.0, 0.0, -1.0, 12.0, math.pi / 2 + 0.1],
+                [3.0, 4.0, 2.0, 0.0, 0.0],
+            ],
         ]
     )
     valid = np.array([[True, True, True, False], [True, True, True, True]])
@@ -128,8 +136,8 @@ def test_batch_of_different_sizes_equals_each_scene(rng: np.random.Generator) ->
         for name in ("nodes", "edges", "edges_normalized", "valid"):
             np.testing.assert_array_equal(getattr(got, name), getattr(single, name), err_msg=name)
         # The padding itself is invalid and zero.
-        assert not batch.valid[b, :, states.shape[1]:].any()
-        assert not batch.edges[b, :, states.shape[1]:].any()
+        assert not batch.valid[b, :, states.shape[1] :].any()
+        assert not batch.edges[b, :, states.shape[1] :].any()
 
 
 def test_padded_array_form_equals_sequence_form(rng: np.random.Generator) -> None:

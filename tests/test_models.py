@@ -54,8 +54,9 @@ def test_recurrent_cost_is_proportional_to_valid_vehicles(model_type, rng) -> No
     sizes: list[int] = []
     for module in model.modules():
         if isinstance(module, torch.nn.LSTM):
-            module.register_forward_hook(lambda m, inputs, out: sizes.append(
-                int(out[1][0].shape[1])))
+            module.register_forward_hook(
+                lambda m, inputs, out: sizes.append(int(out[1][0].shape[1]))
+            )
     model(_tensors([(padded_states, padded_valid)]))
     # 4 targets; CS-LSTM also encodes the ego as a neighbour (5 vehicles in the graph).
     expected = [5, 4] if model_type == "cslstm" else [4, 4]
@@ -111,8 +112,14 @@ def test_batch_norm_in_training_uses_valid_vehicles_only(rng) -> None:
     torch.manual_seed(0)
     b = ScaleNet().train()
     plain = _tensors([(states, valid)])
-    wide = _tensors([(np.concatenate([states, np.zeros((8, 20, 5))], 1),
-                      np.concatenate([valid, np.zeros((8, 20), bool)], 1))])
+    wide = _tensors(
+        [
+            (
+                np.concatenate([states, np.zeros((8, 20, 5))], 1),
+                np.concatenate([valid, np.zeros((8, 20), bool)], 1),
+            )
+        ]
+    )
     torch.testing.assert_close(a(plain), b(wide)[:, :4])
     torch.testing.assert_close(a.norm.running_mean, b.norm.running_mean)
     torch.testing.assert_close(a.norm.running_var, b.norm.running_var)
@@ -150,8 +157,15 @@ def test_flop_count_matches_torch_counter_outside_the_lstms(model_type, rng) -> 
     outside = sum(v for k, v in flops.items() if k not in ("encoder", "decoder"))
     assert counter.get_total_flops() == outside
     lstm = model.encoder
-    assert flops["encoder"] == 2 * 4 * lstm.hidden_size * (lstm.input_size + lstm.hidden_size) * (
-        n if model_type == "cslstm" else n - 1) * 8
+    assert (
+        flops["encoder"]
+        == 2
+        * 4
+        * lstm.hidden_size
+        * (lstm.input_size + lstm.hidden_size)
+        * (n if model_type == "cslstm" else n - 1)
+        * 8
+    )
 
 
 def test_cslstm_social_tensor_places_neighbours_in_their_cells() -> None:

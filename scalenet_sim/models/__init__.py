@@ -36,7 +36,9 @@ MODEL_TYPES: dict[str, type[TrajectoryModel]] = {
 def build_model(model_type: str, config: TrajectoryConfig | dict | None = None) -> TrajectoryModel:
     """Instantiate a model by type name with a config object, a dict of fields, or the defaults."""
     if model_type not in MODEL_TYPES:
-        raise ValueError(f"unknown model type {model_type!r}; expected one of {sorted(MODEL_TYPES)}")
+        raise ValueError(
+            f"unknown model type {model_type!r}; expected one of {sorted(MODEL_TYPES)}"
+        )
     cls = MODEL_TYPES[model_type]
     if isinstance(config, dict):
         config = cls.config_class.from_dict(config, source=f"{model_type} config")

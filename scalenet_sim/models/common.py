@@ -17,6 +17,7 @@ sequences), and earlier observations before a gap are ignored.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import typing
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -77,7 +78,8 @@ class TrajectoryConfig:
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict of every field."""
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
+        fields = dataclasses.asdict(self).items()
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in fields}
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any], *, source: str = "config") -> TrajectoryConfig:
@@ -207,7 +209,7 @@ def make_activation(name: str) -> nn.Module:
 def make_mlp(sizes: tuple[int, ...], activation: str = "relu") -> nn.Sequential:
     """Linear layers of the given sizes with ``activation`` between them (none after the last)."""
     layers: list[nn.Module] = []
-    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
+    for i, (a, b) in enumerate(itertools.pairwise(sizes)):
         layers.append(nn.Linear(a, b))
         if i < len(sizes) - 2:
             layers.append(make_activation(activation))
@@ -216,7 +218,7 @@ def make_mlp(sizes: tuple[int, ...], activation: str = "relu") -> nn.Sequential:
 
 def mlp_flops(sizes: tuple[int, ...], rows: int) -> int:
     """FLOPs of :func:`make_mlp` applied to ``rows`` inputs."""
-    return sum(2 * rows * a * b for a, b in zip(sizes[:-1], sizes[1:], strict=True))
+    return sum(2 * rows * a * b for a, b in itertools.pairwise(sizes))
 
 
 def lstm_flops(input_size: int, hidden: int, sequences: int, steps: int) -> int:
@@ -229,6 +231,8 @@ def constant_velocity(last: torch.Tensor, steps: int, dt: float) -> torch.Tensor
 
     Args:
         last: ``[..., 5]`` last states (x, y, vx, vy, heading).
+        steps: number of future steps.
+        dt: time between steps [s].
 
     Returns:
         ``[..., steps, 2]`` positions in the frame of ``last``.
@@ -292,4 +296,3 @@ class TrajectoryModel(nn.Module):
         with a full history.
         """
         raise NotImplementedError
-

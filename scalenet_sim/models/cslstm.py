@@ -32,7 +32,7 @@ __all__ = ["CSLSTM", "CSLSTMConfig"]
 
 @dataclass(frozen=True)
 class CSLSTMConfig(TrajectoryConfig):
-    """Sizes follow Deo & Trivedi (2018); the grid cell is 15 ft long and one highway-env lane wide."""
+    """Sizes of Deo & Trivedi (2018); a grid cell is 15 ft long and one highway-env lane wide."""
 
     embedding: int = 32
     """Input embedding before the encoder (LeakyReLU 0.1)."""
@@ -63,7 +63,9 @@ class CSLSTMConfig(TrajectoryConfig):
             self, "cell_size", len(self.cell_size) == 2 and min(self.cell_size) > 0, "two sizes > 0"
         )
         require_field(
-            self, "conv_channels", len(self.conv_channels) == 2 and min(self.conv_channels) >= 1,
+            self,
+            "conv_channels",
+            len(self.conv_channels) == 2 and min(self.conv_channels) >= 1,
             "two positive channel counts",
         )
 
@@ -90,8 +92,9 @@ class CSLSTM(TrajectoryModel):
         self.conv_shapes = ((lon - 2, lat - 2), (lon - 4, lat - 2))
         pooled = (lon - 4 + 2 - 2) // 2 + 1
         self.social_size = c2 * pooled * (lat - 2)
-        self.decoder = nn.LSTM(config.dynamics + self.social_size, config.decoder_hidden,
-                               batch_first=True)
+        self.decoder = nn.LSTM(
+            config.dynamics + self.social_size, config.decoder_hidden, batch_first=True
+        )
         self.out = nn.Linear(config.decoder_hidden, 2)
 
     def _encode(self, histories: Histories) -> torch.Tensor:
@@ -104,8 +107,9 @@ class CSLSTM(TrajectoryModel):
         """``[M, C, lon, lat]``: neighbour encodings summed into the grid cells around each target.
 
         Args:
-            scene: the batch. histories: the targets. encodings: ``[B, N, C]`` of every vehicle in
-                the graph (0 for the others).
+            scene: the batch.
+            histories: the targets.
+            encodings: ``[B, N, C]`` encodings of every vehicle in the graph (0 for the others).
         """
         config = self.config
         lon, lat = config.grid
@@ -119,8 +123,12 @@ class CSLSTM(TrajectoryModel):
         n = positions.shape[1]
         is_self = torch.arange(n, device=cell.device)[None, :] == histories.vehicle[:, None]
         inside = (
-            in_graph[histories.batch] & ~is_self
-            & (cell[..., 0] >= 0) & (cell[..., 0] < lon) & (cell[..., 1] >= 0) & (cell[..., 1] < lat)
+            in_graph[histories.batch]
+            & ~is_self
+            & (cell[..., 0] >= 0)
+            & (cell[..., 0] < lon)
+            & (cell[..., 1] >= 0)
+            & (cell[..., 1] < lat)
         )
         target, neighbour = torch.nonzero(inside, as_tuple=True)
         flat = target * (lon * lat) + cell[target, neighbour, 0] * lat + cell[target, neighbour, 1]
@@ -130,6 +138,7 @@ class CSLSTM(TrajectoryModel):
         return grid.reshape(len(histories), lon, lat, channels).permute(0, 3, 1, 2)
 
     def predict_raw(self, scene: SceneTensors, histories: Histories) -> torch.Tensor:
+        """Encode every vehicle, pool the neighbours of each target, decode its future."""
         in_graph = scene.valid[:, -1]
         everyone = gather_histories(scene, in_graph)
         encoded = self._encode(everyone)
@@ -144,6 +153,7 @@ class CSLSTM(TrajectoryModel):
         return self.out(out)
 
     def flops(self, n_vehicles: int) -> dict[str, int]:
+        """Matrix-product and convolution FLOPs of one scene, by component."""
         config = self.config
         targets = max(n_vehicles - 1, 0)
         c1, c2 = config.conv_channels
@@ -153,7 +163,9 @@ class CSLSTM(TrajectoryModel):
             "encoder": lstm_flops(
                 config.embedding, config.encoder_hidden, n_vehicles, config.history_steps
             ),
-            "social": 2 * targets * (
+            "social": 2
+            * targets
+            * (
                 config.encoder_hidden * config.dynamics
                 + h1 * w1 * c1 * config.encoder_hidden * 9
                 + h2 * w2 * c2 * c1 * 3

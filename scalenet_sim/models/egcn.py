@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import torch
 from torch import nn
 
-__all__ = ["EGCN", "edge_attention", "normalize_attention"]
+__all__ = ["EGCN", "edge_attention", "normalize_attention", "stacked_edge_attention"]
 
 
 def edge_attention(edges_norm: torch.Tensor, w_att: torch.Tensor) -> torch.Tensor:
@@ -38,6 +39,34 @@ def edge_attention(edges_norm: torch.Tensor, w_att: torch.Tensor) -> torch.Tenso
     p = by_i.reshape(*by_i.shape[:-2], n * 4)
     pg = (by_i @ gram).reshape(*by_i.shape[:-2], n * 4)
     return pg @ p.transpose(-1, -2)
+
+
+def stacked_edge_attention(
+    edges_norm: torch.Tensor, w_atts: Sequence[torch.Tensor]
+) -> torch.Tensor:
+    """Eq. 6 for several layers at once (they share Ê), in one matrix product.
+
+    Every layer uses the Gram form of :func:`edge_attention`: the rows ``P (I ⊗ G_l)`` of all
+    layers are stacked into one ``L·N × 4N`` matrix and multiplied by ``Pᵀ`` once — ``8·N³``
+    FLOPs per layer, whatever its f_att.
+
+    Args:
+        edges_norm: ``[..., N, N, 4]`` Ê.
+        w_atts: the L ``[4, f_att]`` attention weights.
+
+    Returns:
+        ``[L, ..., N, N]`` the attention logits A of each layer.
+    """
+    n = edges_norm.shape[-2]
+    lead = edges_norm.shape[:-3]
+    layers = len(w_atts)
+    p = edges_norm.transpose(-3, -2).reshape(*lead, n, n * 4)  # P[i, (l, k)] = Ê[l, i, k]
+    grams = torch.cat([w @ w.transpose(0, 1) for w in w_atts], dim=1)  # [4, 4L]
+    # P (I ⊗ G_l) for every layer in one product, then rows of all layers stacked: [..., L·N, 4N].
+    rows = (p.reshape(-1, 4) @ grams).view(*lead, n, n, layers, 4)
+    rows = rows.movedim(-2, -4).reshape(*lead, layers * n, n * 4)
+    attention = rows @ p.transpose(-1, -2)  # [..., L·N, N]
+    return attention.view(*lead, layers, n, n).movedim(-3, 0)
 
 
 def normalize_attention(
@@ -100,24 +129,37 @@ class EGCN(nn.Module):
         # W_att W_attᵀ enters A quadratically: scale so that Gram entries start near 1/4.
         nn.init.uniform_(self.w_att, 0.0, 2.0 * math.sqrt(3.0 / (4 * self.attention_filters)))
 
-    def adjacency(self, edges_norm: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
-        """``Σ_k A_adj[:, :, k]`` — the weighted adjacency of eqs. 6–7 summed over channels.
+    def adjacency(
+        self,
+        edges_norm: torch.Tensor,
+        valid: torch.Tensor,
+        attention: torch.Tensor | None = None,
+        channel_sum: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """``Σ_k A_adj[:, :, k] = Ã ⊙ Σ_k Ê[:, :, k]`` — the weighted adjacency of eqs. 6–7.
 
         Args:
-            edges_norm: ``[..., N, N, 4]``. valid: ``[..., N]`` bool.
+            edges_norm: ``[..., N, N, 4]``.
+            valid: ``[..., N]`` bool.
+            attention: precomputed logits A of this layer (eq. 6), if any.
+            channel_sum: precomputed ``Ê.sum(-1)``, if any (it is the same for every layer).
 
         Returns:
             ``[..., N, N]``.
         """
-        attention = normalize_attention(edge_attention(edges_norm, self.w_att), valid, self.guard)
-        return attention * edges_norm.sum(dim=-1)
+        if attention is None:
+            attention = edge_attention(edges_norm, self.w_att)
+        if channel_sum is None:
+            channel_sum = edges_norm.sum(dim=-1)
+        return normalize_attention(attention, valid, self.guard) * channel_sum
 
     def forward(
         self,
         hidden: torch.Tensor,
         edges_norm: torch.Tensor,
         valid: torch.Tensor,
-        adjacency: torch.Tensor | None = None,
+        attention: torch.Tensor | None = None,
+        channel_sum: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Eq. 8 for one layer.
 
@@ -125,13 +167,13 @@ class EGCN(nn.Module):
             hidden: ``[..., N, f_in]`` H^{l-1}.
             edges_norm: ``[..., N, N, 4]`` Ê.
             valid: ``[..., N]`` bool; invalid rows of the output are 0.
-            adjacency: optionally a precomputed :meth:`adjacency`.
+            attention: optionally this layer's precomputed eq. 6 logits ``[..., N, N]``.
+            channel_sum: optionally the precomputed ``Ê.sum(-1)``.
 
         Returns:
             ``[..., N, f_out]`` H^l.
         """
-        if adjacency is None:
-            adjacency = self.adjacency(edges_norm, valid)
+        adjacency = self.adjacency(edges_norm, valid, attention, channel_sum)
         # Multiply in the cheaper order: the N×N product on the narrower side.
         if self.out_features <= self.in_features:
             out = adjacency @ (hidden @ self.w_gcn)
@@ -139,8 +181,13 @@ class EGCN(nn.Module):
             out = (adjacency @ hidden) @ self.w_gcn
         return torch.tanh(out) * valid[..., None]
 
+    def propagation_flops(self, n: int) -> int:
+        """FLOPs of eq. 8's products for one graph of ``n`` nodes (attention excluded)."""
+        narrow = min(self.in_features, self.out_features)
+        return 2 * n * self.in_features * self.out_features + 2 * n * n * narrow
+
     def flops(self, n: int, graphs: int = 1) -> int:
-        """Matrix-product FLOPs (2 per multiply-add) of one call on ``graphs`` graphs of ``n`` nodes."""
+        """Matrix-product FLOPs (2 per multiply-add) of one call on ``graphs`` graphs of n nodes."""
         f = self.attention_filters
         once = 0
         if f <= 4:
@@ -148,6 +195,4 @@ class EGCN(nn.Module):
         else:  # the Gram matrix W Wᵀ once per call, then P·G and (P·G)·Pᵀ per graph
             once = 2 * 16 * f
             attention = 2 * n * n * 16 + 8 * n**3
-        narrow = min(self.in_features, self.out_features)
-        per_graph = attention + 2 * n * self.in_features * self.out_features + 2 * n * n * narrow
-        return once + graphs * per_graph
+        return once + graphs * (attention + self.propagation_flops(n))

@@ -14,15 +14,15 @@ from scalenet_sim.models.common import (
     Histories,
     TrajectoryConfig,
     TrajectoryModel,
-    require_field,
     lstm_flops,
     make_activation,
     make_mlp,
     mlp_flops,
+    require_field,
     run_encoder,
     scale_states,
 )
-from scalenet_sim.models.egcn import EGCN
+from scalenet_sim.models.egcn import EGCN, stacked_edge_attention
 
 __all__ = ["VLSTM", "ScaleNet", "ScaleNetConfig", "VLSTMConfig"]
 
@@ -63,12 +63,14 @@ class ScaleNetConfig(VLSTMConfig):
     gcn_features: tuple[int, ...] = (32, 32, 32)
     """f_gcn of each EGCN layer (the paper uses three; its Fig. 2 with the sizes is not in the
     text). f_gcn^0 = 5, the node features."""
-    attention_filters: tuple[int, ...] = (8, 8, 8)
-    """f_att of each EGCN layer (columns of W_att)."""
+    attention_filters: tuple[int, ...] = (4, 4, 4)
+    """f_att of each EGCN layer (columns of W_att). Eq. 6 uses W_att only through the 4×4
+    positive semi-definite matrix W_att W_attᵀ, whose rank is min(4, f_att): any f_att ≥ 4 spans
+    the same family of attentions, so 4 is the largest value that adds expressiveness."""
     edge_normalization: EdgeNormalization = "row_sum"
     """Row normalisation Ê of the edges, see :func:`scalenet_sim.graph.normalize_edges`."""
     attention_guard: float = 1e-2
-    """Relative floor of eq. 7's denominator, see :func:`scalenet_sim.models.egcn.normalize_attention`."""
+    """Relative floor of eq. 7's denominator (see ``normalize_attention`` in the egcn module)."""
     batch_norm: bool = True
     """Batch normalisation (over the valid vehicles) after the last EGCN layer, as in the paper."""
 
@@ -104,6 +106,7 @@ class _Seq2Seq(TrajectoryModel):
         return None
 
     def predict_raw(self, scene: SceneTensors, histories: Histories) -> torch.Tensor:
+        """Encode each target's own-frame history (+ step features), decode F future steps."""
         config = self.config
         inputs = scale_states(histories.own, config)
         extra = self.step_features(scene, histories)
@@ -134,6 +137,7 @@ class _Seq2Seq(TrajectoryModel):
         }
 
     def flops(self, n_vehicles: int) -> dict[str, int]:
+        """Matrix-product FLOPs of one scene, by component (encoder, decoder, MLP)."""
         return self._seq2seq_flops(max(n_vehicles - 1, 0))
 
 
@@ -183,8 +187,11 @@ class ScaleNet(_Seq2Seq):
             scene.edges.reshape(b * t, n, n, 4), valid, self.config.edge_normalization
         )
         hidden = scale_states(scene.nodes.reshape(b * t, n, 5), self.config)
-        for layer in self.egcn:
-            hidden = layer(hidden, edges, valid)
+        # Ê is shared by the layers: eq. 6 for all of them in one product, Σ_k Ê once.
+        attention = stacked_edge_attention(edges, [layer.w_att for layer in self.egcn])
+        channel_sum = edges.sum(dim=-1)
+        for layer, logits in zip(self.egcn, attention, strict=True):
+            hidden = layer(hidden, edges, valid, logits, channel_sum)
         if self.norm is not None and (not self.training or int(valid.sum()) > 1):
             normed = torch.zeros_like(hidden)
             normed[valid] = self.norm(hidden[valid])
@@ -192,13 +199,20 @@ class ScaleNet(_Seq2Seq):
         return hidden.reshape(b, t, n, -1)
 
     def step_features(self, scene: SceneTensors, histories: Histories) -> torch.Tensor:
+        """Each target's row of H^L at every history step of its run, ``[M, T, f_gcn^L]``."""
         interaction = self.interaction(scene)[histories.batch, :, histories.vehicle]
         steps = torch.arange(interaction.shape[1], device=interaction.device)
         in_run = steps[None, :] >= (interaction.shape[1] - histories.lengths)[:, None]
         return interaction * in_run[..., None]
 
     def flops(self, n_vehicles: int) -> dict[str, int]:
-        steps = self.config.history_steps
-        counts = {"egcn": sum(g.flops(n_vehicles, graphs=steps) for g in self.egcn)}
+        """Matrix-product FLOPs of one scene, by component (EGCN, encoder, decoder, MLP)."""
+        n, steps = n_vehicles, self.config.history_steps
+        # Stacked Gram form of eq. 6 (see stacked_edge_attention), then eq. 8 per layer.
+        layers = len(self.egcn)
+        per_graph = 2 * n * n * 16 * layers
+        per_graph += sum(8 * n**3 + g.propagation_flops(n) for g in self.egcn)
+        grams = sum(2 * 16 * g.attention_filters for g in self.egcn)
+        counts = {"egcn": grams + steps * per_graph}
         counts.update(self._seq2seq_flops(max(n_vehicles - 1, 0)))
         return counts

@@ -1,0 +1,261 @@
+"""The Predictor API and checkpoints: names, CV exactness, batching, round trips, bad files."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from scalenet_sim.checkpoint import (
+    CONFIG_FILE,
+    WEIGHTS_FILE,
+    CheckpointError,
+    load_checkpoint,
+    save_checkpoint,
+)
+from scalenet_sim.models import ScaleNet, ScaleNetConfig, build_model
+from scalenet_sim.predictors import (
+    ConstantVelocityPredictor,
+    NeuralPredictor,
+    Predictor,
+    available_predictors,
+    load_predictor,
+    register_predictor,
+)
+from tests.conftest import highway_scene
+
+LEARNED = ("cslstm", "scalenet", "vlstm")
+
+
+def test_registered_names() -> None:
+    assert {"cv", *LEARNED} <= set(available_predictors())
+    assert isinstance(load_predictor("cv"), ConstantVelocityPredictor)
+    for name in LEARNED:
+        predictor = load_predictor(name, pretrained=False)
+        assert isinstance(predictor, NeuralPredictor) and predictor.name == name
+    same = load_predictor("cv")
+    assert load_predictor(same) is same
+
+
+def test_unknown_name_and_duplicate_registration() -> None:
+    with pytest.raises(ValueError, match=r"unknown predictor 'lstm': expected one of \['cslstm'"):
+        load_predictor("lstm")
+    with pytest.raises(ValueError, match="already registered"):
+        register_predictor("cv", lambda **kw: ConstantVelocityPredictor())
+
+
+@pytest.mark.parametrize("name", LEARNED)
+def test_pretrained_without_shipped_checkpoint_says_what_to_do(name, monkeypatch, tmp_path) -> None:
+    import scalenet_sim.predictors as predictors
+
+    monkeypatch.setattr(predictors, "SHIPPED_CHECKPOINTS", tmp_path)
+    with pytest.raises(FileNotFoundError, match=r"no trained .* pretrained=False"):
+        load_predictor(name)
+
+
+def _constant_velocity_world(rng: np.random.Generator, n: int, steps: int = 16):
+    """Every vehicle (the ego too) moves at constant velocity in an arbitrary direction."""
+    position = rng.uniform(-30, 30, (n, 2)) + 1000.0
+    heading = rng.uniform(-math.pi, math.pi, n)
+    speed = rng.uniform(0, 30, n)
+    velocity = np.stack((np.cos(heading), np.sin(heading)), -1) * speed[:, None]
+    t = np.arange(steps) * 0.5
+    states = np.zeros((steps, n, 5))
+    states[..., :2] = position + t[:, None, None] * velocity
+    states[..., 2:4] = velocity
+    states[..., 4] = heading
+    return states
+
+
+def test_cv_predicts_constant_velocity_motion_exactly(rng) -> None:
+    world = _constant_velocity_world(rng, 6)
+    history, future = world[:8], world[8:]
+    prediction = load_predictor("cv", radius=1e9).predict(history, np.ones((8, 6), bool), ego=2)
+    ego = history[-1, 2]
+    c, s = math.cos(ego[4]), math.sin(ego[4])
+    rel = future[..., :2] - ego[:2]
+    truth = np.stack((c * rel[..., 0] + s * rel[..., 1], -s * rel[..., 0] + c * rel[..., 1]), -1)
+    truth = truth.transpose(1, 0, 2)
+    assert prediction.valid.tolist() == [True, True, False, True, True, True]
+    np.testing.assert_allclose(
+        prediction.future[prediction.valid], truth[prediction.valid], atol=1e-4
+    )
+    np.testing.assert_array_equal(prediction.future[2], 0.0)
+
+
+@pytest.mark.parametrize("name", ["cv", *LEARNED])
+def test_prediction_validity(name, rng) -> None:
+    states, valid = highway_scene(rng, 5, spread=10.0)
+    states[:, 3, 0] += 300.0  # out of range
+    valid[-1, 4] = False  # vanished
+    valid[:6, 1] = False  # partial history: predicted
+    prediction = load_predictor(name, pretrained=False).predict(states, valid, ego=0)
+    assert prediction.future.shape == (5, 8, 2) and prediction.future.dtype == np.float32
+    assert prediction.valid.tolist() == [False, True, True, False, False]
+    assert np.isfinite(prediction.future).all()
+
+
+@pytest.mark.parametrize("name", ["cv", *LEARNED])
+def test_ego_alone(name) -> None:
+    prediction = load_predictor(name, pretrained=False).predict(
+        np.zeros((8, 1, 5)), np.ones((8, 1), bool)
+    )
+    assert prediction.valid.tolist() == [False] and np.isfinite(prediction.future).all()
+
+
+@pytest.mark.parametrize("name", ["cv", *LEARNED])
+def test_two_hundred_vehicles(name, rng) -> None:
+    states, valid = highway_scene(rng, 200, spread=45.0)
+    predictor = load_predictor(name, pretrained=False, radius=math.inf)
+    prediction = predictor.predict(states, valid)
+    assert prediction.valid.sum() == 199 and np.isfinite(prediction.future).all()
+
+
+@pytest.mark.parametrize("name", ["cv", *LEARNED])
+def test_batch_equals_per_scene(name, rng) -> None:
+    scenes = [highway_scene(rng, n, spread=20.0) for n in (4, 1, 9)]
+    scenes[2][1][:4, 3] = False
+    predictor = load_predictor(name, pretrained=False)
+    batch = predictor.predict_batch([s for s, _ in scenes], [v for _, v in scenes], ego=[1, 0, 2])
+    for (states, valid), ego, got in zip(scenes, [1, 0, 2], batch, strict=True):
+        single = predictor.predict(states, valid, ego=ego)
+        np.testing.assert_array_equal(got.valid, single.valid)
+        np.testing.assert_allclose(got.future, single.future, atol=1e-5)
+
+
+def test_wrong_history_length_and_shapes() -> None:
+    predictor = load_predictor("cv")
+    with pytest.raises(ValueError, match=r"T = 8 history steps .* got states with T = 5"):
+        predictor.predict(np.zeros((5, 2, 5)), np.ones((5, 2), bool))
+    with pytest.raises(ValueError, match=r"shape \[T, N, 5\].*use predict_batch"):
+        predictor.predict(np.zeros((2, 8, 2, 5)), np.ones((2, 8, 2), bool))
+    bad = np.zeros((8, 2, 5))
+    bad[3, 1, 2] = np.nan
+    with pytest.raises(ValueError, match=r"vehicle 1 at time step 3"):
+        predictor.predict(bad, np.ones((8, 2), bool))
+    with pytest.raises(ValueError, match="radius must be a positive"):
+        ConstantVelocityPredictor(radius=-1.0)
+
+
+def test_a_new_predictor_plugs_in_by_subclassing() -> None:
+    class Stationary(Predictor):
+        name = "stationary"
+
+        def predict_tensors(self, scene):
+            last = scene.states_last[:, -1, :, None, :2].expand(-1, -1, self.future_steps, -1)
+            return last * scene.target[..., None, None]
+
+    states = np.zeros((8, 2, 5))
+    states[:, 1, :2] = [5.0, 4.0]
+    prediction = Stationary().predict(states, np.ones((8, 2), bool))
+    np.testing.assert_allclose(prediction.future[1], np.tile([5.0, 4.0], (8, 1)))
+
+
+# ---------------------------------------------------------------- checkpoints
+
+
+@pytest.mark.parametrize("name", LEARNED)
+def test_checkpoint_round_trip_is_exact(name, tmp_path, rng) -> None:
+    model = build_model(name)
+    with torch.no_grad():  # make every tensor, buffers too, differ from a fresh init
+        for tensor in model.state_dict().values():
+            if tensor.is_floating_point():
+                tensor.add_(torch.rand_like(tensor) * 0.01)
+    metadata = {"data_recipe": {"env": "highway-v0"}, "metrics": {"rmse_4s": 1.23}}
+    save_checkpoint(model, tmp_path / "ckpt", metadata=metadata)
+    loaded, info = load_checkpoint(tmp_path / "ckpt")
+    assert info.model_type == name and info.metadata == metadata
+    assert loaded.config == model.config
+    for key, tensor in model.state_dict().items():
+        assert torch.equal(loaded.state_dict()[key], tensor), key
+    states, valid = highway_scene(rng, 6, spread=20.0)
+    direct = NeuralPredictor(model).predict(states, valid)
+    via_path = load_predictor(tmp_path / "ckpt" / CONFIG_FILE).predict(states, valid)
+    np.testing.assert_array_equal(direct.future, via_path.future)
+
+
+def test_save_refuses_to_overwrite(tmp_path) -> None:
+    save_checkpoint(ScaleNet(), tmp_path)
+    with pytest.raises(FileExistsError, match="overwrite=True"):
+        save_checkpoint(ScaleNet(), tmp_path)
+    save_checkpoint(ScaleNet(), tmp_path, overwrite=True)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [CONFIG_FILE, WEIGHTS_FILE]
+
+
+@pytest.fixture
+def checkpoint(tmp_path):
+    return save_checkpoint(ScaleNet(ScaleNetConfig(gcn_features=(8, 8, 8))), tmp_path / "c")
+
+
+def _edit_config(checkpoint, **changes):
+    path = checkpoint / CONFIG_FILE
+    document = json.loads(path.read_text())
+    for key, value in changes.items():
+        if key.startswith("model_config."):
+            document["model_config"][key.split(".", 1)[1]] = value
+        else:
+            document[key] = value
+    path.write_text(json.dumps(document))
+
+
+def test_corrupt_weights_are_named(checkpoint) -> None:
+    weights = checkpoint / WEIGHTS_FILE
+    data = bytearray(weights.read_bytes())
+    data[-10] ^= 0xFF
+    weights.write_bytes(bytes(data))
+    with pytest.raises(CheckpointError, match=rf"{WEIGHTS_FILE}: SHA-256 does not match"):
+        load_checkpoint(checkpoint)
+
+
+def test_unreadable_weights_are_named(checkpoint) -> None:
+    weights = checkpoint / WEIGHTS_FILE
+    weights.write_bytes(b"not a safetensors file")
+    from scalenet_sim.checkpoint import _sha256
+
+    _edit_config(checkpoint, weights_sha256=_sha256(weights))
+    with pytest.raises(CheckpointError, match=rf"{WEIGHTS_FILE}: not a readable safetensors"):
+        load_checkpoint(checkpoint)
+
+
+def test_foreign_file_is_named(checkpoint) -> None:
+    _edit_config(checkpoint, format="huggingface")
+    with pytest.raises(CheckpointError, match=r"config.json: field 'format' is 'huggingface'"):
+        load_checkpoint(checkpoint)
+
+
+def test_not_json_is_named(checkpoint) -> None:
+    (checkpoint / CONFIG_FILE).write_text("{ nope")
+    with pytest.raises(CheckpointError, match=r"config.json: not valid JSON"):
+        load_checkpoint(checkpoint)
+
+
+def test_mismatched_architecture_names_the_tensor(checkpoint) -> None:
+    _edit_config(checkpoint, **{"model_config.gcn_features": [16, 8, 8]})
+    with pytest.raises(CheckpointError, match=r"tensor 'egcn.0.w_gcn' has shape \(5, 8\)"):
+        load_checkpoint(checkpoint)
+
+
+def test_wrong_model_type_names_the_tensors(checkpoint) -> None:
+    _edit_config(checkpoint, model_type="vlstm", model_config={})
+    with pytest.raises(CheckpointError, match=r"do not match a vlstm model.*unexpected \['egcn"):
+        load_checkpoint(checkpoint)
+
+
+def test_unknown_config_field_and_version_are_named(checkpoint) -> None:
+    _edit_config(checkpoint, **{"model_config.dropout": 0.1})
+    with pytest.raises(CheckpointError, match=r"model_config: unknown field\(s\) \['dropout'\]"):
+        load_checkpoint(checkpoint)
+    _edit_config(checkpoint, format_version=99)
+    with pytest.raises(CheckpointError, match=r"field 'format_version' is 99"):
+        load_checkpoint(checkpoint)
+
+
+def test_missing_files_are_named(tmp_path, checkpoint) -> None:
+    with pytest.raises(CheckpointError, match="not a checkpoint directory"):
+        load_checkpoint(tmp_path / "absent")
+    (checkpoint / WEIGHTS_FILE).unlink()
+    with pytest.raises(CheckpointError, match=rf"{WEIGHTS_FILE}: missing"):
+        load_checkpoint(checkpoint)
