@@ -58,7 +58,7 @@ def test_rollout_shapes_are_checked() -> None:
 
 
 def test_manoeuvre_labels_on_constructed_lane_changes() -> None:
-    windows = scene_windows(_rollout(), history=8, future=8, radius=50.0)
+    windows = scene_windows(_rollout(24), history=8, future=8, radius=50.0)
     by_key = {(int(s), int(c)): int(m) for s, c, m in
               zip(windows.start, windows.centre, windows.maneuver, strict=True)}
     # Window starting at 0: last history frame 7 (lane 1), last future frame 15 (after change).
