@@ -262,11 +262,14 @@ def markdown_table(result: dict) -> str:
                 m: lookup(rows, threads, m, n)
                 for m in ("scalenet", "vlstm_per_vehicle", "vlstm_batched", "cslstm", "cv")
             }
-            speedup = get["vlstm_per_vehicle"]["median_ms"] / get["scalenet"]["median_ms"]
+            if n > 1:
+                speedup = get["vlstm_per_vehicle"]["median_ms"] / get["scalenet"]["median_ms"]
+                per_vehicle = f"{get['vlstm_per_vehicle']['median_ms']:.2f} | {speedup:.1f}×"
+            else:  # the ego alone: no vehicle to predict, no pass to run
+                per_vehicle = "n/a | n/a"
             lines.append(
                 f"| {threads} | {n} | {get['scalenet']['median_ms']:.2f} | "
-                f"{get['scalenet']['gemm_fraction']:.2f} | "
-                f"{get['vlstm_per_vehicle']['median_ms']:.2f} | {speedup:.1f}× | "
+                f"{get['scalenet']['gemm_fraction']:.2f} | {per_vehicle} | "
                 f"{get['vlstm_batched']['median_ms']:.2f} | {get['cslstm']['median_ms']:.2f} | "
                 f"{get['cv']['median_ms']:.3f} |"
             )

@@ -165,13 +165,22 @@ def read_checkpoint_info(path: str | os.PathLike[str]) -> CheckpointInfo:
     model_config = document.get("model_config")
     if not isinstance(model_config, dict):
         raise CheckpointError(f"{config_path}: field 'model_config' must be an object")
+    metadata = document.get("metadata", {})
+    if not isinstance(metadata, dict):
+        raise CheckpointError(f"{config_path}: field 'metadata' must be an object")
+    weights_file = document.get("weights_file", WEIGHTS_FILE)
+    if not isinstance(weights_file, str) or Path(weights_file).name != weights_file:
+        raise CheckpointError(
+            f"{config_path}: field 'weights_file' must be a file name inside the checkpoint "
+            f"directory; got {weights_file!r}"
+        )
     if not isinstance(document.get("weights_sha256"), str):
         raise CheckpointError(f"{config_path}: field 'weights_sha256' is missing or not a string")
     return CheckpointInfo(
         path=directory,
         model_type=model_type,
         model_config=model_config,
-        metadata=document.get("metadata") or {},
+        metadata=metadata,
         package_version=document.get("package_version"),
     )
 
@@ -192,10 +201,12 @@ def load_checkpoint(
     document = json.loads(config_path.read_text())
     cls = MODEL_TYPES[info.model_type]
     try:
-        config = cls.config_class.from_dict(info.model_config, source=f"{config_path} model_config")
-    except ValueError as error:
+        config = cls.config_class.from_dict(
+            info.model_config, source=f"{config_path} model_config", complete=True
+        )
+        model = cls(config)  # type: ignore[call-arg]
+    except (ValueError, TypeError) as error:
         raise CheckpointError(str(error)) from None
-    model = cls(config)  # type: ignore[call-arg]
     weights_path = info.path / str(document.get("weights_file", WEIGHTS_FILE))
     if not weights_path.is_file():
         raise CheckpointError(f"{weights_path}: missing (named by {config_path})")

@@ -22,6 +22,52 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _pair(kind: type) -> object:
+    def parse(text: str) -> tuple:
+        parts = text.split(",")
+        if len(parts) == 1:
+            parts = parts * 2
+        if len(parts) != 2:
+            raise argparse.ArgumentTypeError(f"expected LO,HI or a single value; got {text!r}")
+        try:
+            return (kind(parts[0]), kind(parts[1]))
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"expected {kind.__name__} values LO,HI; got {text!r}"
+            ) from None
+
+    return parse
+
+
+def _generate_data(args: argparse.Namespace) -> int:
+    from scalenet_sim.data.generate import GenerationConfig, generate_dataset
+
+    fields = {
+        "env_id": args.env,
+        "rollouts": args.rollouts,
+        "seed": args.seed,
+        "duration": args.duration,
+        "simulation_frequency": args.simulation_frequency,
+        "vehicles_count": args.vehicles_count,
+        "vehicles_density": args.vehicles_density,
+        "lanes_count": args.lanes_count,
+        "congested_fraction": args.congested_fraction,
+        "congested_speed": args.congested_speed,
+        "congested_density": args.congested_density,
+    }
+    config = GenerationConfig(**{k: v for k, v in fields.items() if v is not None})
+    manifest = generate_dataset(
+        config, args.out, workers=args.workers, progress=not args.no_progress
+    )
+    for split, info in manifest["splits"].items():
+        print(
+            f"{split}: {info['rollouts']} rollouts ({info['congested_rollouts']} congested), "
+            f"windows {info['windows']}"
+        )
+    print(f"manifest: {args.out}/manifest.json")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every sub-command."""
     from scalenet_sim import __version__
@@ -53,6 +99,39 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--density", type=float, default=1.0, help="highway-env vehicles_density")
     demo.add_argument("--seed", type=int, default=0, help="reset seed")
     demo.set_defaults(handler=_demo)
+
+    gen = commands.add_parser(
+        "generate-data",
+        help="simulate highway-env rollouts on the 0.5 s grid into a dataset directory",
+        description=(
+            "Simulates highway-env episodes in which every vehicle drives by IDM + MOBIL, with "
+            "traffic drawn per episode, and records every vehicle on the 0.5 s grid. Resumable: "
+            "rerun the same command to finish an interrupted run. Unset options take the "
+            "defaults of scalenet_sim.data.generate.GenerationConfig."
+        ),
+    )
+    gen.add_argument("--out", required=True, help="dataset directory")
+    gen.add_argument(
+        "--env", help="highway-v0 (default), highway-fast-v0, merge-v0, exit-v0, roundabout-v0"
+    )
+    gen.add_argument("--rollouts", type=int, help="number of episodes")
+    gen.add_argument("--seed", type=int, help="seed of rollout 0 (rollout i uses seed + i)")
+    gen.add_argument("--duration", type=float, help="episode length [s]")
+    gen.add_argument("--simulation-frequency", type=int, help="[Hz], even")
+    gen.add_argument("--vehicles-count", type=_pair(int), metavar="LO,HI")
+    gen.add_argument("--vehicles-density", type=_pair(float), metavar="LO,HI")
+    gen.add_argument("--lanes-count", type=_pair(int), metavar="LO,HI")
+    gen.add_argument("--congested-fraction", type=float, help="fraction of congested episodes")
+    gen.add_argument(
+        "--congested-speed",
+        type=_pair(float),
+        metavar="LO,HI",
+        help="target speeds [m/s] in congested episodes",
+    )
+    gen.add_argument("--congested-density", type=_pair(float), metavar="LO,HI")
+    gen.add_argument("--workers", type=int, default=1, help="parallel processes")
+    gen.add_argument("--no-progress", action="store_true", help="no progress bar")
+    gen.set_defaults(handler=_generate_data)
     return parser
 
 

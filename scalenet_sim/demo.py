@@ -17,7 +17,10 @@ __all__ = ["DemoResult", "run_demo"]
 
 @dataclass(frozen=True)
 class DemoResult:
-    """What the demo measured, per predictor: ADE and FDE [m] over the vehicles it predicted."""
+    """What the demo measured: per predictor, ADE and FDE [m].
+
+    Both are over the vehicles it predicted that stayed observed for the 4 s (NaN if none did).
+    """
 
     vehicles_in_graph: int
     predicted: int
@@ -105,11 +108,24 @@ def run_demo(
         latency[name] = (time.perf_counter() - start) * 1e3
         scored = prediction.valid & valid[8:].all(axis=0)
         predicted = int(scored.sum())
+        say(
+            f"{name}{note}: predicted {int(prediction.valid.sum())} vehicles in "
+            f"{latency[name]:.1f} ms"
+        )
+        for n in np.flatnonzero(scored)[:3]:
+            say(
+                f"  vehicle {n:3d}: predicted +1 s {prediction.future[n, 1].round(1).tolist()} m, "
+                f"+4 s {prediction.future[n, 7].round(1).tolist()} m; "
+                f"truth +4 s {truth[n, 7].round(1).tolist()} m"
+            )
+        if predicted == 0:
+            ade[name] = fde[name] = float("nan")
+            say("  no predicted vehicle stayed observed for the next 4 s: nothing to score")
+            continue
         error = np.linalg.norm(prediction.future[scored] - truth[scored], axis=-1)
         ade[name], fde[name] = float(error.mean()), float(error[:, -1].mean())
         say(
-            f"{name}{note}: predicted {int(prediction.valid.sum())} vehicles in "
-            f"{latency[name]:.1f} ms; over the {predicted} observed for the next 4 s: "
-            f"ADE {ade[name]:.2f} m, FDE@4s {fde[name]:.2f} m"
+            f"  over the {predicted} vehicles observed for the next 4 s: ADE {ade[name]:.2f} m, "
+            f"FDE@4s {fde[name]:.2f} m"
         )
     return DemoResult(int(in_graph.sum()), predicted, ade, fde, latency)

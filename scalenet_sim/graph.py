@@ -19,7 +19,9 @@ From a scene this module builds the graph of the paper:
   eqs. 6–7, see :func:`normalize_edges`.
 
 Vehicles that are not valid at the last step, or are farther than ``radius`` from the ego at the
-last step, are not part of the graph: their ``valid`` is False at every step.
+last step, are not part of the graph: their ``valid`` is False at every step. The ego must be
+valid at the last step; at an earlier step where it is not (the first seconds of an episode), no
+ego frame exists and every vehicle counts as unobserved there.
 
 The computation is written once, in batched torch (:func:`scene_tensors`), and serves both the
 numpy API below and the models' forward pass; the numpy functions validate the input, call it and
@@ -43,6 +45,7 @@ __all__ = [
     "SceneTensors",
     "build_scene_graph",
     "build_scene_graph_batch",
+    "check_radius",
     "edge_features",
     "normalize_edges",
     "pad_scenes",
@@ -50,6 +53,9 @@ __all__ = [
     "to_frame",
     "validate_scene",
 ]
+
+#: Largest magnitude accepted in a valid state slot (beyond it float32 arithmetic overflows).
+MAX_ABS_STATE = 1e9
 
 #: Column order of every state array in this package.
 STATE_FIELDS: tuple[str, ...] = ("x", "y", "vx", "vy", "heading")
@@ -76,13 +82,14 @@ def validate_scene(
     Args:
         states: ``[T, N, 5]`` float array, world frame, columns :data:`STATE_FIELDS`.
         valid: ``[T, N]`` bool array.
-        ego: index of the ego vehicle; it must be valid at every step (its pose defines the frames).
+        ego: index of the ego vehicle; it must be valid at the last step. At a step where the ego
+            is not valid there is no ego frame, so every vehicle counts as unobserved there.
         radius: sensing radius in metres, > 0 (``math.inf`` keeps every vehicle).
         scene: index of the scene inside a batch, only used to make messages precise.
 
     Raises:
-        ValueError: on a wrong type, shape or dtype, an ego out of range or not always valid, a
-            non-positive radius, or a non-finite value in a valid slot.
+        ValueError: on a wrong type, shape or dtype, an ego out of range or not valid at the last
+            step, a non-positive radius, or a non-finite or absurdly large value in a valid slot.
     """
     where = "" if scene is None else f" (scene {scene} of the batch)"
     if not isinstance(states, np.ndarray) or not np.issubdtype(states.dtype, np.floating):
@@ -109,14 +116,12 @@ def validate_scene(
         raise ValueError(f"ego{where} must be an integer vehicle index; got {ego!r}")
     if not 0 <= ego < n_vehicles:
         raise ValueError(f"ego{where} must be in [0, {n_vehicles}) for N = {n_vehicles}; got {ego}")
-    if not valid[:, ego].all():
-        steps = np.flatnonzero(~valid[:, ego]).tolist()
+    if not valid[-1, ego]:
         raise ValueError(
-            f"the ego vehicle {ego}{where} must be valid at every time step (its pose defines the "
-            f"ego frame); it is invalid at step(s) {steps}"
+            f"the ego vehicle {ego}{where} must be valid at the last time step "
+            f"({states.shape[0] - 1}): its pose there defines the frame of the predictions"
         )
-    if not (isinstance(radius, int | float | np.floating) and radius > 0):
-        raise ValueError(f"radius must be a positive number of metres; got {radius!r}")
+    check_radius(radius)
     finite = np.isfinite(states).all(axis=-1)
     bad = valid & ~finite
     if bad.any():
@@ -126,6 +131,20 @@ def validate_scene(
             f"({dict(zip(STATE_FIELDS, states[t, n].tolist(), strict=True))}); valid slots must be "
             "finite — mark unobserved slots invalid instead"
         )
+    large = valid & (np.abs(np.where(finite[..., None], states, 0.0)) > MAX_ABS_STATE).any(-1)
+    if large.any():
+        t, n = (int(v) for v in np.argwhere(large)[0])
+        raise ValueError(
+            f"states{where} has a value beyond ±{MAX_ABS_STATE:g} for vehicle {n} at time step {t}"
+            f" ({states[t, n].tolist()}); metres, m/s and radians are expected"
+        )
+
+
+def check_radius(radius: object) -> None:
+    """Raise ``ValueError`` unless ``radius`` is a positive number of metres (inf allowed)."""
+    number = isinstance(radius, int | float | np.integer | np.floating)
+    if isinstance(radius, bool) or not number or not radius > 0:  # type: ignore[operator]
+        raise ValueError(f"radius must be a positive number of metres; got {radius!r}")
 
 
 def pad_scenes(
@@ -318,7 +337,8 @@ def scene_tensors(
     last = states[:, -1]  # [B, N, 5]
     distance = torch.linalg.vector_norm(last[..., :2] - ego_states[:, -1, None, :2], dim=-1)
     in_graph = valid[:, -1] & (distance <= radius)  # [B, N]
-    graph_valid = valid & in_graph[:, None, :]
+    ego_seen = valid[batch, :, ego]  # [B, T]: no ego frame where the ego is unobserved
+    graph_valid = valid & in_graph[:, None, :] & ego_seen[:, :, None]
     mask = graph_valid[..., None]
     nodes = torch.where(mask, to_frame(states, ego_states[:, :, None, :]), 0.0).to(dtype)
     states_last = torch.where(mask, to_frame(states, ego_states[:, -1, None, None, :]), 0.0)

@@ -13,13 +13,16 @@ than the predictor's radius from the ego at the last step, and for vehicles not 
 last step; their ``future`` is 0.
 
 Partial histories: a vehicle observed at the last step but only for its last L < T steps (it
-just appeared, or re-appeared after a gap) *is* predicted, from those L steps: the recurrent
-models run over exactly L steps, constant velocity uses its last state, and its own frame starts
-at its first position of the run. Observations before a gap are ignored.
+just appeared, or re-appeared after a gap) *is* predicted, from those L steps: its own recurrent
+encoder runs over exactly L steps, constant velocity uses its last state, and its own frame
+starts at its first position of the run. Its observations before a gap do not enter its own
+encoder; in SCALE-Net's graph they remain interaction context for the *other* vehicles at those
+steps (the graph of a step holds whoever was observed then).
 """
 
 from __future__ import annotations
 
+import inspect
 import os
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
@@ -31,7 +34,7 @@ import numpy as np
 import torch
 
 from scalenet_sim.checkpoint import CheckpointInfo, load_checkpoint
-from scalenet_sim.graph import SceneTensors, _as_batch, scene_tensors
+from scalenet_sim.graph import SceneTensors, _as_batch, check_radius, scene_tensors
 from scalenet_sim.models import MODEL_TYPES, TrajectoryModel, build_model
 from scalenet_sim.models.common import constant_velocity
 
@@ -77,8 +80,7 @@ class Predictor(ABC):
     dt: float = 0.5
 
     def __init__(self, radius: float = 50.0) -> None:
-        if not radius > 0:
-            raise ValueError(f"radius must be a positive number of metres; got {radius!r}")
+        check_radius(radius)
         self.radius = float(radius)
 
     @abstractmethod
@@ -149,9 +151,10 @@ class Predictor(ABC):
     def predict(self, states: np.ndarray, valid: np.ndarray, ego: int = 0) -> Prediction:
         """Predict one scene (``states[T, N, 5]``, ``valid[T, N]``); see the module docstring."""
         if not isinstance(states, np.ndarray) or states.ndim != 3:
+            got = getattr(states, "shape", type(states).__name__)
             raise ValueError(
-                "states must be a float array of shape [T, N, 5] (x, y, vx, vy, heading); got "
-                f"{getattr(states, 'shape', type(states).__name__)} — use predict_batch for batches"
+                "predict takes one scene: states must be a numpy float array of shape [T, N, 5] "
+                f"(x, y, vx, vy, heading); got {got} (several scenes go to predict_batch)"
             )
         return self._predict([states], [valid], [ego], single=True)[0]
 
@@ -274,9 +277,21 @@ def load_predictor(
     """
     if isinstance(name_or_path, Predictor):
         return name_or_path
+    if not isinstance(name_or_path, str | os.PathLike):
+        raise ValueError(
+            f"load_predictor expects a predictor name, a checkpoint path or a Predictor; got "
+            f"{type(name_or_path).__name__} {name_or_path!r}"
+        )
     if isinstance(name_or_path, str) and name_or_path in _REGISTRY:
         factory = _REGISTRY[name_or_path]
-        return factory(pretrained=pretrained, device=device, radius=radius, **kwargs)
+        arguments = {"pretrained": pretrained, "device": device, "radius": radius, **kwargs}
+        try:
+            inspect.signature(factory).bind(**arguments)
+        except TypeError:
+            raise ValueError(
+                f"predictor {name_or_path!r} does not take the argument(s) {sorted(kwargs)}"
+            ) from None
+        return factory(**arguments)
     path = Path(name_or_path)
     if path.exists():
         model, info = load_checkpoint(path, device)

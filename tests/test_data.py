@@ -47,7 +47,7 @@ def test_rollout_round_trip_and_no_overwrite(tmp_path) -> None:
     with pytest.raises(FileExistsError, match="never overwritten"):
         save_rollout(rollout, path)
     (tmp_path / "bad.npz").write_bytes(b"nope")
-    with pytest.raises(ValueError, match="bad.npz: not a readable rollout"):
+    with pytest.raises(ValueError, match=r"bad\.npz: not a readable rollout"):
         load_rollout(tmp_path / "bad.npz")
 
 
@@ -59,8 +59,10 @@ def test_rollout_shapes_are_checked() -> None:
 
 def test_manoeuvre_labels_on_constructed_lane_changes() -> None:
     windows = scene_windows(_rollout(24), history=8, future=8, radius=50.0)
-    by_key = {(int(s), int(c)): int(m) for s, c, m in
-              zip(windows.start, windows.centre, windows.maneuver, strict=True)}
+    by_key = {
+        (int(s), int(c)): int(m)
+        for s, c, m in zip(windows.start, windows.centre, windows.maneuver, strict=True)
+    }
     # Window starting at 0: last history frame 7 (lane 1), last future frame 15 (after change).
     assert by_key[(0, 1)] == LCL and by_key[(0, 2)] == LCR and by_key[(0, 0)] == LK
     # Window starting at 4: history ends at 11, just before the change at 12 -> still a change.
@@ -77,8 +79,9 @@ def test_crash_windows_are_labelled() -> None:
     rollout = _rollout()
     crashed = rollout.crashed.copy()
     crashed[10:, 2] = True
-    windows = scene_windows(Rollout(rollout.states, rollout.valid, rollout.lane, crashed,
-                                    rollout.time))
+    windows = scene_windows(
+        Rollout(rollout.states, rollout.valid, rollout.lane, crashed, rollout.time)
+    )
     assert 2 not in windows.centre[windows.start <= 10].tolist()  # a crashed vehicle is no centre
     # Windows of vehicle 0 that contain frame 10 and have vehicle 2 in the scene: crash.
     mask = windows.centre == 0
@@ -92,8 +95,19 @@ def test_extract_scene() -> None:
 
 
 def _write_ngsim(path, rows, header=None) -> None:
-    header = header or ["Vehicle_ID", "Frame_ID", "Total_Frames", "Global_Time", "Local_X",
-                        "Local_Y", "v_Length", "v_Width", "v_Vel", "v_Acc", "Lane_ID"]
+    header = header or [
+        "Vehicle_ID",
+        "Frame_ID",
+        "Total_Frames",
+        "Global_Time",
+        "Local_X",
+        "Local_Y",
+        "v_Length",
+        "v_Width",
+        "v_Vel",
+        "v_Acc",
+        "Lane_ID",
+    ]
     lines = [",".join(header)] + [",".join(str(v) for v in row) for row in rows]
     path.write_text("\n".join(lines) + "\n")
 
@@ -105,7 +119,8 @@ def _ngsim_rows():
         # Vehicle 1: 40 ft/s straight in lane 2 (Local_X 18 ft). Vehicle 2: 30 ft/s, drifts right.
         rows.append([1, frame, 121, 0, 18.0, 100 + 40 * t, 15, 6, 40, 0, 2])
         lateral = 18.0 + (12.0 * min(max(t - 4.0, 0.0), 2.0) / 2.0)
-        rows.append([2, frame, 121, 0, lateral, 50 + 30 * t, 15, 6, 30, 0, 2 if lateral < 24 else 3])
+        lane = 2 if lateral < 24 else 3
+        rows.append([2, frame, 121, 0, lateral, 50 + 30 * t, 15, 6, 30, 0, lane])
     rows.append(rows[0])  # a duplicate row
     return rows
 
@@ -142,8 +157,11 @@ def test_ngsim_segments(tmp_path) -> None:
 
 def test_ngsim_bad_input_is_named(tmp_path) -> None:
     path = tmp_path / "t.csv"
-    _write_ngsim(path, [[1, 100, 0, 0, 1.0, 2.0]], header=["Vehicle_ID", "Frame_ID", "Total_Frames",
-                                                         "Global_Time", "Local_X", "Local_Y"])
+    _write_ngsim(
+        path,
+        [[1, 100, 0, 0, 1.0, 2.0]],
+        header=["Vehicle_ID", "Frame_ID", "Total_Frames", "Global_Time", "Local_X", "Local_Y"],
+    )
     with pytest.raises(ValueError, match=r"t.csv: missing NGSIM column\(s\) \['Lane_ID'\]"):
         read_ngsim(path)
     rows = _ngsim_rows()[:3]

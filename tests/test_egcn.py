@@ -140,3 +140,23 @@ def test_stacked_attention_of_several_layers_equals_each_layer() -> None:
             np.testing.assert_allclose(
                 stacked[layer, g].numpy(), _eq6_by_loops(e_hat[g].numpy(), w.numpy()), rtol=1e-10
             )
+
+
+def test_eq7_guard_in_float32_with_cancelling_attention() -> None:
+    # W_att columns of opposite sign make A's rows cancel: A = Q Qᵀ with Q = Ê_l (w) summed.
+    rng = np.random.default_rng(9)
+    layer = EGCN(5, 4, 2)
+    worst = 0.0
+    for _ in range(200):
+        with torch.no_grad():
+            layer.w_att.copy_(torch.from_numpy(rng.normal(size=(4, 2)).astype(np.float32)) * 30)
+        n = int(rng.integers(2, 7))
+        e_hat = torch.from_numpy(_edges(rng, n).astype(np.float32))
+        with torch.no_grad():
+            attention = edge_attention(e_hat, layer.w_att)
+            row = attention.sum(-1).abs() / attention.abs().sum(-1)
+            worst = max(worst, 1.0 - float(row.min()))
+            out = layer(torch.randn(n, 5), e_hat, torch.ones(n, dtype=torch.bool))
+        assert torch.isfinite(out).all()
+    # The draws did reach rows whose sum nearly cancels (|Σ A| < 1 % of Σ |A|).
+    assert worst > 0.99

@@ -193,8 +193,28 @@ def test_bad_ego_and_radius() -> None:
         build_scene_graph(states, valid, ego=3)
     with pytest.raises(ValueError, match=r"integer vehicle index"):
         build_scene_graph(states, valid, ego=1.5)  # type: ignore[arg-type]
-    valid[0, 1] = False
-    with pytest.raises(ValueError, match=r"ego vehicle 1 must be valid at every time step.*\[0\]"):
+    valid[-1, 1] = False
+    with pytest.raises(ValueError, match=r"ego vehicle 1 must be valid at the last time step"):
         build_scene_graph(states, valid, ego=1)
-    with pytest.raises(ValueError, match=r"radius must be a positive"):
-        build_scene_graph(states, valid, radius=0.0)
+    for radius in (0.0, -3, True, "50"):
+        with pytest.raises(ValueError, match=r"radius must be a positive"):
+            build_scene_graph(states, valid, radius=radius)  # type: ignore[arg-type]
+    assert build_scene_graph(states, valid, radius=np.int64(50)).radius == 50.0
+
+
+def test_steps_without_the_ego_have_no_frame_and_no_vehicles(rng) -> None:
+    states, valid = highway_scene(rng, 4, spread=20.0)
+    valid[:3, 0] = False  # the episode started 2 s ago: no ego before step 3
+    states[:3, 0] = np.nan
+    graph = build_scene_graph(states, valid, ego=0, radius=math.inf)
+    assert not graph.valid[:3].any() and graph.valid[3:].all()
+    assert np.isfinite(graph.nodes).all() and not graph.edges[:3].any()
+    full = build_scene_graph(states[3:], valid[3:], ego=0, radius=math.inf)
+    np.testing.assert_array_equal(graph.edges[3:], full.edges)
+
+
+def test_absurd_magnitudes_are_refused() -> None:
+    states, valid = np.zeros((2, 2, 5)), np.ones((2, 2), bool)
+    states[1, 1, 0] = 1e39
+    with pytest.raises(ValueError, match=r"beyond ±1e\+09 for vehicle 1 at time step 1"):
+        build_scene_graph(states, valid)

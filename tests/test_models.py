@@ -212,3 +212,78 @@ def test_config_validation_names_the_field() -> None:
 def test_open_choices_of_the_paper_are_configurable(config, rng) -> None:
     out = ScaleNet(config).eval()(_tensors([highway_scene(rng, 5)]))
     assert out.shape == (1, 5, 8, 2) and torch.isfinite(out).all()
+
+
+def test_own_frame_inputs_by_hand_with_a_turning_ego() -> None:
+    """The encoder input frame: last-step ego frame, translated to the vehicle's first position."""
+    from scalenet_sim.models.common import gather_histories
+
+    states = np.zeros((3, 2, 5))
+    # Ego: at the origin heading 0, then at (0, 0) heading π/2 at the last step.
+    states[:, 0, 4] = [0.0, 0.0, np.pi / 2]
+    # Vehicle 1 in the world: (10, 0) -> (10, 5) -> (10, 10), moving +y at 10 m/s.
+    states[:, 1, :2] = [[10.0, 0.0], [10.0, 5.0], [10.0, 10.0]]
+    states[:, 1, 3] = 10.0
+    states[:, 1, 4] = np.pi / 2
+    scene = _tensors([(states, np.ones((3, 2), bool))], radius=1e9)
+    histories = gather_histories(scene, scene.target)
+    # Last-step ego frame: world (x, y) -> (y, -x); vehicle 1 at (0, -10), (5, -10), (10, -10).
+    torch.testing.assert_close(histories.origin[0], torch.tensor([0.0, -10.0]))
+    expected = torch.tensor(
+        [[0.0, 0.0, 10.0, 0.0, 0.0], [5.0, 0.0, 10.0, 0.0, 0.0], [10.0, 0.0, 10.0, 0.0, 0.0]]
+    )
+    torch.testing.assert_close(histories.own[0], expected, atol=1e-5, rtol=0)
+    # Nodes (eq. 1) instead use each step's own ego frame: at t = 0 vehicle 1 is at (10, 0).
+    torch.testing.assert_close(scene.nodes[0, 0, 1, :2], torch.tensor([10.0, 0.0]))
+
+
+@pytest.mark.parametrize("model_type", MODELS)
+def test_encoders_run_over_exactly_the_valid_steps(model_type, rng) -> None:
+    from torch.nn.utils.rnn import PackedSequence
+
+    states, valid = highway_scene(rng, 4, spread=10.0)
+    valid[:5, 2] = False  # 3 steps
+    valid[:2, 3] = False  # 6 steps
+    model = build_model(model_type).eval()
+    lengths: list[list[int]] = []
+
+    def record(module, inputs, output) -> None:
+        packed = inputs[0]
+        assert isinstance(packed, PackedSequence)
+        counts = packed.batch_sizes.tolist()  # sequences still running at each step
+        per_sequence = [sum(1 for c in counts if c > i) for i in range(counts[0])]
+        lengths.append(sorted(per_sequence))
+
+    model.encoder.register_forward_hook(record)
+    model(_tensors([(states, valid)], radius=1e9))
+    # Targets 1, 2, 3 (CS-LSTM also encodes the ego, a full-length neighbour).
+    expected = [3, 6, 8, 8] if model_type == "cslstm" else [3, 6, 8]
+    assert lengths == [expected]
+
+
+def test_eq6_eq8_with_numbers_worked_by_hand() -> None:
+    """N = 2, f_att = 1, W_att = e_1 (only the x channel), W_gcn = 1, one feature."""
+    from scalenet_sim.models.egcn import EGCN
+
+    layer = EGCN(1, 1, 1, guard=0.0).double()
+    with torch.no_grad():
+        layer.w_att.copy_(torch.tensor([[1.0], [0.0], [0.0], [0.0]]))
+        layer.w_gcn.fill_(1.0)
+    e_hat = torch.zeros(2, 2, 4, dtype=torch.float64)
+    e_hat[0, 0] = torch.tensor([1.0, 1.0, 1.0, 1.0])  # ego row: its own unit diagonal
+    e_hat[1, 0] = torch.tensor([0.5, 0.5, 0.5, 0.5])
+    e_hat[1, 1] = torch.tensor([0.5, 0.5, 0.5, 0.5])
+    # Eq. 6 with only channel x: A_ij = Σ_l Ê[l,i,x] Ê[l,j,x]
+    #   A_00 = 1·1 + 0.5·0.5 = 1.25, A_01 = 1·0 + 0.5·0.5 = 0.25, A_11 = 0 + 0.25 = 0.25.
+    from scalenet_sim.models.egcn import edge_attention
+
+    a = edge_attention(e_hat, layer.w_att)
+    torch.testing.assert_close(a, torch.tensor([[1.25, 0.25], [0.25, 0.25]], dtype=torch.float64))
+    # Eq. 7: Ã row 0 = [1.25, 0.25] / 1.5, row 1 = [0.5, 0.5].
+    # Σ_k A_adj = Ã ⊙ Σ_k Ê: row 0 = [5/6 · 4, 0], row 1 = [0.5 · 2, 0.5 · 2] = [1, 1].
+    # Eq. 8 with H = [[2], [3]]: tanh([10/3 · 2, 1·2 + 1·3]) = tanh([20/3, 5]).
+    h = torch.tensor([[2.0], [3.0]], dtype=torch.float64)
+    out = layer(h, e_hat, torch.ones(2, dtype=torch.bool))
+    torch.testing.assert_close(
+        out[:, 0], torch.tanh(torch.tensor([20 / 3, 5.0], dtype=torch.float64))
+    )

@@ -130,7 +130,7 @@ def test_wrong_history_length_and_shapes() -> None:
     predictor = load_predictor("cv")
     with pytest.raises(ValueError, match=r"T = 8 history steps .* got states with T = 5"):
         predictor.predict(np.zeros((5, 2, 5)), np.ones((5, 2), bool))
-    with pytest.raises(ValueError, match=r"shape \[T, N, 5\].*use predict_batch"):
+    with pytest.raises(ValueError, match=r"predict takes one scene.*predict_batch"):
         predictor.predict(np.zeros((2, 8, 2, 5)), np.ones((2, 8, 2), bool))
     bad = np.zeros((8, 2, 5))
     bad[3, 1, 2] = np.nan
@@ -239,7 +239,9 @@ def test_mismatched_architecture_names_the_tensor(checkpoint) -> None:
 
 
 def test_wrong_model_type_names_the_tensors(checkpoint) -> None:
-    _edit_config(checkpoint, model_type="vlstm", model_config={})
+    from scalenet_sim.models import VLSTMConfig
+
+    _edit_config(checkpoint, model_type="vlstm", model_config=VLSTMConfig().to_dict())
     with pytest.raises(CheckpointError, match=r"do not match a vlstm model.*unexpected \['egcn"):
         load_checkpoint(checkpoint)
 
@@ -251,6 +253,58 @@ def test_unknown_config_field_and_version_are_named(checkpoint) -> None:
     _edit_config(checkpoint, format_version=99)
     with pytest.raises(CheckpointError, match=r"field 'format_version' is 99"):
         load_checkpoint(checkpoint)
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "message"),
+    [
+        ("gcn_features", [8.5, 8, 8], r"every element of field 'gcn_features' must be an integer"),
+        ("gcn_features", ["a", 8, 8], r"every element of field 'gcn_features' must be an integer"),
+        ("mlp_hidden", [[1]], r"every element of field 'mlp_hidden' must be an integer"),
+        ("position_scale", True, r"field 'position_scale' must be a number"),
+        ("output", "velocity", r"field 'output' must be one of \['residual_cv', 'position'\]"),
+    ],
+)
+def test_bad_config_values_are_named(checkpoint, field, value, message) -> None:
+    _edit_config(checkpoint, **{f"model_config.{field}": value})
+    with pytest.raises(CheckpointError, match=r"config.json model_config: .*" + message):
+        load_checkpoint(checkpoint)
+
+
+def test_a_config_missing_fields_is_refused_not_filled_with_defaults(checkpoint) -> None:
+    document = json.loads((checkpoint / CONFIG_FILE).read_text())
+    del document["model_config"]["output"], document["model_config"]["edge_normalization"]
+    (checkpoint / CONFIG_FILE).write_text(json.dumps(document))
+    with pytest.raises(
+        CheckpointError, match=r"missing field\(s\) \['edge_normalization', 'output'\]"
+    ):
+        load_checkpoint(checkpoint)
+
+
+def test_weights_file_must_stay_inside_the_checkpoint(checkpoint) -> None:
+    _edit_config(checkpoint, weights_file="../../elsewhere.safetensors")
+    with pytest.raises(CheckpointError, match=r"field 'weights_file' must be a file name inside"):
+        load_checkpoint(checkpoint)
+    _edit_config(checkpoint, weights_file=WEIGHTS_FILE, metadata=[1, 2])
+    with pytest.raises(CheckpointError, match=r"field 'metadata' must be an object"):
+        load_checkpoint(checkpoint)
+
+
+def test_bad_load_predictor_arguments() -> None:
+    with pytest.raises(ValueError, match=r"expects a predictor name.*got int 123"):
+        load_predictor(123)  # type: ignore[arg-type]
+    with pytest.raises(
+        ValueError, match=r"predictor 'cv' does not take the argument\(s\) \['foo'\]"
+    ):
+        load_predictor("cv", foo=1)
+
+
+def test_ego_seen_only_recently_still_gets_predictions(rng) -> None:
+    states, valid = highway_scene(rng, 4, spread=20.0)
+    valid[:5, 0] = False  # the episode is 1 s old
+    for name in ["cv", *LEARNED]:
+        prediction = load_predictor(name, pretrained=False).predict(states, valid, ego=0)
+        assert prediction.valid[1:].any() and np.isfinite(prediction.future).all()
 
 
 def test_missing_files_are_named(tmp_path, checkpoint) -> None:

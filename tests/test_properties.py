@@ -100,6 +100,7 @@ def test_rigid_motion_of_the_world_changes_nothing(scene, angle, shift) -> None:
     np.testing.assert_allclose(b.nodes[..., :4], a.nodes[..., :4], atol=1e-4)
     _heading_close(b.nodes[..., 4], a.nodes[..., 4], atol=1e-5)
     np.testing.assert_allclose(b.edges, a.edges, atol=5e-4)
+    np.testing.assert_allclose(b.edges_normalized, a.edges_normalized, atol=1e-5)
     for name in PREDICTORS:
         pa = predictor(name).predict(states, valid, ego)
         pb = predictor(name).predict(moved, valid, ego)

@@ -82,12 +82,16 @@ class TrajectoryConfig:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in fields}
 
     @classmethod
-    def from_dict(cls, values: Mapping[str, Any], *, source: str = "config") -> TrajectoryConfig:
+    def from_dict(
+        cls, values: Mapping[str, Any], *, source: str = "config", complete: bool = False
+    ) -> TrajectoryConfig:
         """Build a config from a dict, refusing unknown fields and wrong types by name.
 
         Args:
             values: field name → value (lists are accepted for tuple fields).
             source: where the dict came from, for error messages (e.g. a file name).
+            complete: require every field (checkpoints do: a field left to its default could
+                silently change what the weights mean).
         """
         fields = {f.name: f for f in dataclasses.fields(cls)}
         unknown = sorted(set(values) - set(fields))
@@ -96,26 +100,46 @@ class TrajectoryConfig:
                 f"{source}: unknown field(s) {unknown} for {cls.__name__}; expected a subset of "
                 f"{sorted(fields)}"
             )
+        missing = sorted(set(fields) - set(values))
+        if complete and missing:
+            raise ValueError(f"{source}: missing field(s) {missing} of {cls.__name__}")
         hints = typing.get_type_hints(cls)
         converted: dict[str, Any] = {}
         for name, value in values.items():
             hint = hints[name]
-            origin = typing.get_origin(hint)
-            if origin is tuple:
+            if typing.get_origin(hint) is tuple:
                 if not isinstance(value, list | tuple):
                     raise ValueError(f"{source}: field {name!r} must be a list; got {value!r}")
+                element = typing.get_args(hint)[0]
+                for item in value:
+                    _check_scalar(item, element, f"{source}: field {name!r}", each=True)
                 value = tuple(value)
-            elif hint is int and (not isinstance(value, int) or isinstance(value, bool)):
-                raise ValueError(f"{source}: field {name!r} must be an integer; got {value!r}")
-            elif hint is float and not isinstance(value, int | float):
-                raise ValueError(f"{source}: field {name!r} must be a number; got {value!r}")
-            elif hint is bool and not isinstance(value, bool):
-                raise ValueError(f"{source}: field {name!r} must be true or false; got {value!r}")
+            else:
+                _check_scalar(value, hint, f"{source}: field {name!r}")
             converted[name] = value
         try:
             return cls(**converted)
-        except ValueError as error:
+        except (ValueError, TypeError) as error:
             raise ValueError(f"{source}: {error}") from None
+
+
+def _check_scalar(value: Any, hint: Any, where: str, each: bool = False) -> None:
+    """Raise ValueError unless ``value`` fits an int, float, bool or Literal[str] hint."""
+    what = "every element of " + where.split(": ", 1)[-1] if each else where
+    if hint is bool:
+        ok, expected = isinstance(value, bool), "true or false"
+    elif hint is int:
+        ok, expected = isinstance(value, int) and not isinstance(value, bool), "an integer"
+    elif hint is float:
+        ok = isinstance(value, int | float) and not isinstance(value, bool)
+        expected = "a number"
+    elif typing.get_origin(hint) is Literal:
+        ok, expected = value in typing.get_args(hint), f"one of {list(typing.get_args(hint))}"
+    else:  # pragma: no cover - every config field has one of the hints above
+        return
+    if not ok:
+        prefix = where.split(": ", 1)[0] + ": " if each else ""
+        raise ValueError(f"{prefix}{what} must be {expected}; got {value!r}")
 
 
 def require_field(config: object, name: str, ok: bool, expected: str) -> None:

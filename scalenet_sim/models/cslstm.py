@@ -6,6 +6,10 @@ tensor*), which two convolutions and a max-pool turn into a social context. The 
 target's own encoding feed an LSTM decoder. Neighbours outside the grid are ignored — that fixed
 grid is what makes the model only partially scalable. This is the variant without manoeuvre
 classes, trained with the same RMSE loss as the other models.
+
+The grid is laid out along the axes of the scene's last-step ego frame (longitudinal = the ego's
+heading), not along each target's heading or lane: right for straight multi-lane roads, where
+every vehicle drives roughly parallel to the ego; approximate on merges and roundabouts.
 """
 
 from __future__ import annotations
