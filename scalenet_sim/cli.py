@@ -68,6 +68,31 @@ def _generate_data(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train(args: argparse.Namespace) -> int:
+    import json
+
+    from scalenet_sim.training import TrainConfig, train
+
+    overrides = json.loads(args.model_config) if args.model_config else {}
+    config = TrainConfig(
+        data=args.data,
+        model=args.model,
+        model_config=overrides,
+        epochs=(args.epochs, args.epochs2),
+        lr=(args.lr, args.lr2),
+        decay=args.decay,
+        batch_size=args.batch_size,
+        epoch_windows=args.epoch_windows,
+        balance=args.balance,
+        include_crash=args.include_crash,
+        seed=args.seed,
+        device=args.device,
+    )
+    result = train(config, args.out, resume=args.resume, progress=not args.no_progress)
+    print(json.dumps(result))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every sub-command."""
     from scalenet_sim import __version__
@@ -132,6 +157,35 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--workers", type=int, default=1, help="parallel processes")
     gen.add_argument("--no-progress", action="store_true", help="no progress bar")
     gen.set_defaults(handler=_generate_data)
+
+    tr = commands.add_parser(
+        "train",
+        help="train SCALE-Net, V-LSTM or CS-LSTM on a generated dataset",
+        description=(
+            "RMSE loss of eqs. 9-10, Adam in two phases with Keras-style time-based decay "
+            "(lr_i = lr / (1 + decay * i)), validation each epoch, best and last checkpoints, "
+            "CSV and TensorBoard logs. Several processes: torchrun --nproc_per_node=K -m "
+            "scalenet_sim.cli train ... (gloo on the CPU, NCCL on GPUs)."
+        ),
+    )
+    tr.add_argument("--data", required=True, help="dataset directory")
+    tr.add_argument("--out", required=True, help="output directory (must be empty unless --resume)")
+    tr.add_argument("--model", default="scalenet", choices=["scalenet", "vlstm", "cslstm"])
+    tr.add_argument("--model-config", help="JSON object of model config overrides")
+    tr.add_argument("--epochs", type=int, default=100, help="epochs of phase 1 (paper: 100)")
+    tr.add_argument("--epochs2", type=int, default=50, help="epochs of phase 2 (paper: 50)")
+    tr.add_argument("--lr", type=float, default=0.0011, help="phase-1 learning rate")
+    tr.add_argument("--lr2", type=float, default=1e-4, help="phase-2 learning rate")
+    tr.add_argument("--decay", type=float, default=1e-4, help="time-based decay per iteration")
+    tr.add_argument("--batch-size", type=int, default=64)
+    tr.add_argument("--epoch-windows", type=int, help="training windows per epoch")
+    tr.add_argument("--balance", default="oversample", choices=["none", "oversample", "downsample"])
+    tr.add_argument("--include-crash", action="store_true", help="train on crash windows too")
+    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--device", default="cpu", help="cpu or cuda")
+    tr.add_argument("--resume", action="store_true", help="continue from OUT/state.pt")
+    tr.add_argument("--no-progress", action="store_true")
+    tr.set_defaults(handler=_train)
     return parser
 
 
@@ -140,7 +194,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.handler(args))
-    except (ValueError, FileNotFoundError) as error:
+    except (ValueError, FileNotFoundError, FileExistsError) as error:
         print(f"scalenet-sim {args.command}: error: {error}", file=sys.stderr)
         return 2
 

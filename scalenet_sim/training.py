@@ -1,0 +1,496 @@
+"""Training of SCALE-Net, V-LSTM and CS-LSTM on scene windows (paper Sec. VI-A).
+
+- **Loss**, eqs. 9–10: ``sqrt(Σ_scenes Σ_vehicles Σ_k dist² / Σ_scenes n_vehicles)`` over the
+  predicted vehicles of a batch — the denominator counts vehicles, not vehicle-steps. Future
+  steps where a vehicle is no longer observed are left out of the numerator.
+- **Schedule**: Adam in two phases, ``lr 0.0011`` then ``lr 1e-4``, each with ``decay 1e-4``.
+  "decay" is read as Keras' (the paper's framework era) time-based decay: within a phase the
+  learning rate at iteration i is ``lr / (1 + decay · i)``; the iteration count restarts with the
+  second optimiser. Epoch counts are configurable (the paper: 100 + 50).
+- **Balance**: the training windows of an epoch can be balanced over the centre's manoeuvre
+  (``"oversample"``: every class drawn equally often, with replacement; ``"downsample"``: every
+  class cut to the rarest one's count, as in the paper's Table I; ``"none"``).
+- **Outputs** of ``train(config, out)``: ``out/best/`` (a checkpoint of the epoch with the lowest
+  validation RMSE), ``out/last/`` (the same format, every epoch), ``out/state.pt`` (optimiser,
+  scheduler, epoch and random states, to resume), ``out/log.csv`` and TensorBoard events in
+  ``out/tensorboard/``, ``out/train_config.json``.
+- **Several processes** (``torchrun --nproc_per_node=K``): each process trains on a disjoint
+  shard of every epoch's windows; gradients are averaged by ``DistributedDataParallel`` (gloo on
+  the CPU, NCCL on GPUs); rank 0 validates, logs and saves.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import os
+import random
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+import torch.distributed as dist
+
+from scalenet_sim.checkpoint import save_checkpoint
+from scalenet_sim.data.rollout import Rollout, load_rollout
+from scalenet_sim.data.windows import MANEUVERS, SceneWindows, extract_scene, scene_windows
+from scalenet_sim.graph import SceneTensors, pad_scenes, scene_tensors, to_frame
+from scalenet_sim.models import MODEL_TYPES, build_model
+
+__all__ = [
+    "HORIZONS",
+    "Batch",
+    "TrainConfig",
+    "WindowDataset",
+    "collate",
+    "evaluate",
+    "rmse_loss",
+    "train",
+]
+
+#: Reported horizons [s] → future step index (0.5 s steps).
+HORIZONS = {1.0: 1, 2.0: 3, 3.0: 5, 4.0: 7}
+
+Balance = Literal["none", "oversample", "downsample"]
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """A training run (recorded next to its outputs)."""
+
+    data: str
+    """Dataset directory (``scalenet-sim generate-data``)."""
+    model: str = "scalenet"
+    """``scalenet``, ``vlstm`` or ``cslstm``."""
+    model_config: dict[str, Any] = field(default_factory=dict)
+    """Overrides of the model config's defaults."""
+    epochs: tuple[int, int] = (100, 50)
+    """Epochs of the two phases (the paper: 100 and 50)."""
+    lr: tuple[float, float] = (0.0011, 1e-4)
+    """Initial learning rate of each phase."""
+    decay: float = 1e-4
+    """Keras time-based decay of each phase: lr_i = lr / (1 + decay · i)."""
+    batch_size: int = 64
+    """Scenes per batch (the paper: 64)."""
+    epoch_windows: int | None = None
+    """Training windows drawn per epoch (None: as many as the split has)."""
+    balance: Balance = "oversample"
+    """Manoeuvre balancing of each epoch's training windows."""
+    include_crash: bool = False
+    """Train on windows that contain a crash too."""
+    stride: int = 1
+    """Frames between window starts."""
+    radius: float = 50.0
+    """Sensing radius [m]."""
+    max_val_windows: int | None = 4096
+    """Validation windows used each epoch (a fixed, seeded subset)."""
+    seed: int = 0
+    """Seeds Python, numpy and torch."""
+    device: str = "cpu"
+    """``cpu`` or ``cuda`` (``cuda:<rank>`` under torchrun)."""
+
+    def __post_init__(self) -> None:
+        problems = []
+        if self.model not in MODEL_TYPES:
+            problems.append(f"model must be one of {sorted(MODEL_TYPES)}; got {self.model!r}")
+        if len(self.epochs) != 2 or min(self.epochs) < 0 or sum(self.epochs) < 1:
+            problems.append(f"epochs must be two counts >= 0, not both 0; got {self.epochs}")
+        if len(self.lr) != 2 or min(self.lr) <= 0:
+            problems.append(f"lr must be two positive rates; got {self.lr}")
+        if self.decay < 0 or self.batch_size < 1 or self.stride < 1:
+            problems.append("decay must be >= 0, batch_size and stride >= 1")
+        if self.balance not in ("none", "oversample", "downsample"):
+            problems.append(f"balance must be none, oversample or downsample; got {self.balance!r}")
+        if problems:
+            raise ValueError("TrainConfig: " + "; ".join(problems))
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-ready dict."""
+        return {
+            k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()
+        }
+
+
+class WindowDataset(torch.utils.data.Dataset):
+    """Every scene window of one split of a dataset directory.
+
+    Args:
+        directory: dataset directory (with ``rollouts/<split>/*.npz``), or a list of rollouts.
+        split: ``train``, ``val`` or ``test`` (ignored for a list of rollouts).
+        include_crash: keep windows that contain a crash.
+        stride: frames between window starts.
+        radius: sensing radius [m].
+    """
+
+    def __init__(
+        self,
+        directory: str | os.PathLike[str] | Sequence[Rollout],
+        split: str = "train",
+        include_crash: bool = False,
+        stride: int = 1,
+        radius: float = 50.0,
+    ) -> None:
+        if isinstance(directory, str | os.PathLike):
+            folder = Path(directory) / "rollouts" / split
+            files = sorted(folder.glob("*.npz"))
+            if not files:
+                raise FileNotFoundError(
+                    f"no rollouts in {folder}; generate them with `scalenet-sim generate-data`"
+                )
+            self.rollouts = [load_rollout(f) for f in files]
+        else:
+            self.rollouts = list(directory)
+        self.radius = radius
+        parts: list[tuple[int, SceneWindows]] = [
+            (i, scene_windows(r, stride=stride, radius=radius)) for i, r in enumerate(self.rollouts)
+        ]
+        keep = [(i, w, np.ones(len(w), bool) if include_crash else ~w.crash) for i, w in parts]
+        self.rollout_index = np.concatenate([np.full(int(k.sum()), i) for i, _, k in keep])
+        self.start = np.concatenate([w.start[k] for _, w, k in keep])
+        self.centre = np.concatenate([w.centre[k] for _, w, k in keep])
+        self.maneuver = np.concatenate([w.maneuver[k] for _, w, k in keep])
+        self.n_vehicles = np.concatenate([w.n_vehicles[k] for _, w, k in keep])
+
+    def __len__(self) -> int:
+        return int(self.start.shape[0])
+
+    def __getitem__(self, index: int) -> tuple[np.ndarray, np.ndarray, int, int]:
+        """``(states[16, n, 5], valid[16, n], ego, maneuver)`` of window ``index``."""
+        states, valid, ego = extract_scene(
+            self.rollouts[int(self.rollout_index[index])],
+            int(self.start[index]),
+            int(self.centre[index]),
+            radius=self.radius,
+        )
+        return states, valid, ego, int(self.maneuver[index])
+
+    def class_counts(self) -> dict[str, int]:
+        """Windows per manoeuvre."""
+        return {name: int((self.maneuver == k).sum()) for k, name in enumerate(MANEUVERS)}
+
+
+@dataclass(frozen=True)
+class Batch:
+    """A collated batch: the history as scene tensors and the future in the last-step ego frame.
+
+    Attributes:
+        scene: history (8 steps) of every scene. future: ``[B, N, 8, 2]`` true positions.
+        future_valid: ``[B, N, 8]`` observed and a target. maneuver: ``[B]``.
+        n_vehicles: ``[B]`` vehicles per scene (the ego included).
+    """
+
+    scene: SceneTensors
+    future: torch.Tensor
+    future_valid: torch.Tensor
+    maneuver: torch.Tensor
+    n_vehicles: torch.Tensor
+
+
+def collate(
+    items: Sequence[tuple[np.ndarray, np.ndarray, int, int]],
+    radius: float = 50.0,
+    history: int = 8,
+) -> Batch:
+    """Pad windows and split them into history scene tensors and future targets."""
+    states, valid = pad_scenes([s for s, _, _, _ in items], [v for _, v, _, _ in items])
+    ego = torch.tensor([e for _, _, e, _ in items], dtype=torch.int64)
+    states_t, valid_t = torch.from_numpy(states), torch.from_numpy(valid)
+    scene = scene_tensors(states_t[:, :history], valid_t[:, :history], ego, radius)
+    batch = torch.arange(len(items))
+    origin = states_t[batch, history - 1, ego]  # [B, 5] ego at the last history step
+    future = to_frame(states_t[:, history:], origin[:, None, None, :])[..., :2]  # [B, F, N, 2]
+    future_valid = valid_t[:, history:].transpose(1, 2) & scene.target[..., None]
+    return Batch(
+        scene=scene,
+        future=future.transpose(1, 2).float(),
+        future_valid=future_valid,
+        maneuver=torch.tensor([m for _, _, _, m in items], dtype=torch.int64),
+        n_vehicles=torch.tensor([s.shape[1] for s, _, _, _ in items], dtype=torch.int64),
+    )
+
+
+def squared_errors(predicted: torch.Tensor, batch: Batch) -> torch.Tensor:
+    """``[B, N, F]`` squared distances (eq. 9), 0 where the future is not observed."""
+    dist = (predicted - batch.future).square().sum(-1)
+    return torch.where(batch.future_valid, dist, torch.zeros_like(dist))
+
+
+def rmse_loss(predicted: torch.Tensor, batch: Batch) -> torch.Tensor:
+    """Eq. 10 on a batch: sqrt(Σ dist² / number of predicted vehicles)."""
+    vehicles = batch.future_valid.any(-1).sum().clamp(min=1)
+    return torch.sqrt(squared_errors(predicted, batch).sum() / vehicles + 1e-12)
+
+
+def _batches(
+    dataset: WindowDataset, indices: Sequence[int], batch_size: int, radius: float
+) -> Iterator[Batch]:
+    for start in range(0, len(indices), batch_size):
+        yield collate([dataset[int(i)] for i in indices[start : start + batch_size]], radius)
+
+
+@torch.no_grad()
+def evaluate(
+    predict: Any,
+    dataset: WindowDataset,
+    indices: Sequence[int] | None = None,
+    batch_size: int = 128,
+) -> dict[str, Any]:
+    """RMSE per horizon, overall, per manoeuvre and per scene size of a predictor on windows.
+
+    Args:
+        predict: a callable ``SceneTensors -> [B, N, 8, 2]`` (a model in eval mode, or a
+            :class:`~scalenet_sim.predictors.Predictor`'s ``predict_tensors``).
+        dataset: the windows.
+        indices: the subset to use (default: all).
+        batch_size: scenes per forward pass.
+
+    Returns:
+        ``{"rmse": {"1s": …, …, "4s": …}, "rmse_all": …, "by_maneuver": {name: {"4s": …}},
+        "by_n_vehicles": {n: {"4s": …, "vehicles": …}}, "vehicles": …}`` — RMSE [m] at a horizon
+        is ``sqrt(mean over observed predicted vehicles of dist²)``.
+    """
+    indices = range(len(dataset)) if indices is None else indices
+    total = torch.zeros(8, dtype=torch.float64)
+    count = torch.zeros(8, dtype=torch.float64)
+    per_class = {k: [0.0, 0] for k in range(len(MANEUVERS))}
+    per_size: dict[int, list[float]] = {}
+    for batch in _batches(dataset, list(indices), batch_size, dataset.radius):
+        errors = squared_errors(predict(batch.scene), batch).double()  # [B, N, F]
+        total += errors.sum((0, 1))
+        count += batch.future_valid.sum((0, 1)).double()
+        last = errors[..., 7]
+        seen = batch.future_valid[..., 7]
+        for b in range(len(batch.maneuver)):
+            s, c = float(last[b][seen[b]].sum()), int(seen[b].sum())
+            per_class[int(batch.maneuver[b])][0] += s
+            per_class[int(batch.maneuver[b])][1] += c
+            entry = per_size.setdefault(int(batch.n_vehicles[b]), [0.0, 0])
+            entry[0] += s
+            entry[1] += c
+    rmse = torch.sqrt(total / count.clamp(min=1))
+    return {
+        "rmse": {f"{h:g}s": float(rmse[k]) for h, k in HORIZONS.items()},
+        "rmse_all": float(torch.sqrt(total.sum() / count.sum().clamp(min=1))),
+        "by_maneuver": {
+            MANEUVERS[k]: {"4s": math.sqrt(s / c) if c else None, "vehicles": c}
+            for k, (s, c) in per_class.items()
+        },
+        "by_n_vehicles": {
+            n: {"4s": math.sqrt(s / c) if c else None, "vehicles": c}
+            for n, (s, c) in sorted(per_size.items())
+        },
+        "vehicles": int(count[7]),
+    }
+
+
+def epoch_indices(
+    maneuver: np.ndarray, balance: str, size: int | None, rng: np.random.Generator
+) -> np.ndarray:
+    """The training window indices of one epoch, shuffled and balanced as asked."""
+    classes = [np.flatnonzero(maneuver == k) for k in range(len(MANEUVERS))]
+    present = [c for c in classes if len(c)]
+    if balance == "downsample":
+        smallest = min(len(c) for c in present)
+        chosen = np.concatenate([rng.choice(c, smallest, replace=False) for c in present])
+    elif balance == "oversample":
+        n = size or len(maneuver)
+        per = -(-n // len(present))
+        chosen = np.concatenate([rng.choice(c, per, replace=len(c) < per) for c in present])
+    else:
+        chosen = np.arange(len(maneuver))
+    rng.shuffle(chosen)
+    return chosen[:size] if size else chosen
+
+
+def _world() -> tuple[int, int]:
+    if dist.is_available() and dist.is_initialized():
+        return dist.get_rank(), dist.get_world_size()
+    return 0, 1
+
+
+def train(
+    config: TrainConfig, out: str | os.PathLike[str], resume: bool = False, progress: bool = True
+) -> dict[str, Any]:
+    """Train ``config.model`` and write the outputs listed in the module docstring.
+
+    Args:
+        config: the run.
+        out: output directory; it must be empty unless ``resume`` (nothing is overwritten).
+        resume: continue from ``out/state.pt`` (the config must be the one recorded there).
+        progress: show progress bars (rank 0).
+
+    Returns:
+        ``{"best_val_rmse": …, "best_epoch": …, "epochs_done": …, "wall_s": …}``.
+    """
+    distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1
+    if distributed and not dist.is_initialized():
+        backend = "nccl" if config.device.startswith("cuda") else "gloo"
+        dist.init_process_group(backend)
+    rank, world = _world()
+    device = torch.device(config.device)
+    if device.type == "cuda" and distributed:
+        device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+    out = Path(out)
+    state_path = out / "state.pt"
+    if rank == 0:
+        if resume and not state_path.exists():
+            raise FileNotFoundError(f"nothing to resume: {state_path} does not exist")
+        if not resume and out.exists() and any(out.iterdir()):
+            raise FileExistsError(
+                f"{out} is not empty; pass resume=True or choose another directory"
+            )
+        out.mkdir(parents=True, exist_ok=True)
+        recorded = out / "train_config.json"
+        if resume and json.loads(recorded.read_text()) != config.to_dict():
+            raise ValueError(f"{recorded} differs from the requested config; cannot resume")
+        recorded.write_text(json.dumps(config.to_dict(), indent=2) + "\n")
+
+    random.seed(config.seed)
+    torch.manual_seed(config.seed)
+    train_set = WindowDataset(
+        config.data, "train", config.include_crash, config.stride, config.radius
+    )
+    val_set = WindowDataset(config.data, "val", False, config.stride, config.radius)
+    val_rng = np.random.default_rng(config.seed + 1)
+    val_indices = np.arange(len(val_set))
+    if config.max_val_windows and len(val_indices) > config.max_val_windows:
+        val_indices = np.sort(val_rng.choice(val_indices, config.max_val_windows, replace=False))
+
+    model = build_model(config.model, config.model_config or None).to(device)
+    wrapped: torch.nn.Module = model
+    if distributed:
+        wrapped = torch.nn.parallel.DistributedDataParallel(model)
+    epoch, best, best_epoch, phase_step, current_phase = 0, math.inf, -1, 0, 0
+    optimizer = torch.optim.Adam(model.parameters(), lr=config.lr[0])
+    if resume:
+        state = torch.load(state_path, map_location=device, weights_only=True)
+        model.load_state_dict(state["model"])
+        epoch, best, best_epoch = state["epoch"], state["best"], state["best_epoch"]
+        phase_step, current_phase = state["phase_step"], state["phase"]
+        optimizer.load_state_dict(state["optimizer"])
+        torch.set_rng_state(state["torch_rng"])
+
+    writer = None
+    if rank == 0:
+        from torch.utils.tensorboard import SummaryWriter
+
+        writer = SummaryWriter(str(out / "tensorboard"))
+    total_epochs = sum(config.epochs)
+    started = time.time()
+    log_path = out / "log.csv"
+    while epoch < total_epochs:
+        phase = 0 if epoch < config.epochs[0] else 1
+        if phase != current_phase:
+            # Second phase: a fresh Adam (the paper trains "twice"), its own decay clock.
+            optimizer = torch.optim.Adam(model.parameters(), lr=config.lr[1])
+            phase_step, current_phase = 0, phase
+        rng = np.random.default_rng([config.seed, epoch])
+        indices = epoch_indices(train_set.maneuver, config.balance, config.epoch_windows, rng)
+        indices = indices[rank::world]
+        n_batches = len(indices) // config.batch_size
+        model.train()
+        losses = []
+        bar = _bar(n_batches, f"epoch {epoch + 1}/{total_epochs}", progress and rank == 0)
+        for batch in _batches(
+            train_set, indices[: n_batches * config.batch_size], config.batch_size, config.radius
+        ):
+            lr = config.lr[phase] / (1.0 + config.decay * phase_step)
+            for group in optimizer.param_groups:
+                group["lr"] = lr
+            scene = batch.scene.to(device)
+            predicted = wrapped(scene)
+            loss = rmse_loss(predicted, _to(batch, device))
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            phase_step += 1
+            losses.append(float(loss.detach()))
+            bar.update(1)
+            bar.set_postfix(loss=f"{losses[-1]:.3f}")
+        bar.close()
+        epoch += 1
+        if rank == 0:
+            model.eval()
+            metrics = evaluate(model, val_set, val_indices)
+            val = metrics["rmse_all"]
+            meta = {
+                "train_config": config.to_dict(),
+                "epoch": epoch,
+                "val": metrics,
+                "wall_s": time.time() - started,
+            }
+            save_checkpoint(model, out / "last", metadata=meta, overwrite=True)
+            if val < best:
+                best, best_epoch = val, epoch
+                save_checkpoint(model, out / "best", metadata=meta, overwrite=True)
+            row = {
+                "epoch": epoch,
+                "phase": phase + 1,
+                "lr": lr if losses else float("nan"),
+                "train_loss": float(np.mean(losses)) if losses else float("nan"),
+                "val_rmse": val,
+                **{f"val_rmse_{k}": v for k, v in metrics["rmse"].items()},
+                "wall_s": time.time() - started,
+            }
+            _append_csv(log_path, row)
+            assert writer is not None
+            for key, value in row.items():
+                if key != "epoch":
+                    writer.add_scalar(key, value, epoch)
+            writer.flush()
+            state = {
+                "model": model.state_dict(),
+                "optimizer": optimizer.state_dict(),
+                "epoch": epoch,
+                "best": best,
+                "best_epoch": best_epoch,
+                "phase_step": phase_step,
+                "phase": current_phase,
+                "torch_rng": torch.get_rng_state(),
+            }
+            tmp = state_path.with_suffix(".pt.tmp")
+            torch.save(state, tmp)
+            os.replace(tmp, state_path)
+        if distributed:
+            dist.barrier()
+    if writer is not None:
+        writer.close()
+    return {
+        "best_val_rmse": best,
+        "best_epoch": best_epoch,
+        "epochs_done": epoch,
+        "wall_s": time.time() - started,
+    }
+
+
+def _to(batch: Batch, device: torch.device) -> Batch:
+    if device.type == "cpu":
+        return batch
+    return Batch(
+        batch.scene.to(device),
+        batch.future.to(device),
+        batch.future_valid.to(device),
+        batch.maneuver.to(device),
+        batch.n_vehicles.to(device),
+    )
+
+
+def _append_csv(path: Path, row: dict[str, Any]) -> None:
+    new = not path.exists()
+    with path.open("a", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=list(row))
+        if new:
+            writer.writeheader()
+        writer.writerow(row)
+
+
+def _bar(total: int, description: str, enabled: bool) -> Any:
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=description, disable=not enabled, dynamic_ncols=True, leave=False)

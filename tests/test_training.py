@@ -1,0 +1,179 @@
+"""Training: the loss of eq. 10, balancing, a run that learns, resuming, and torchrun/gloo."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from scalenet_sim.checkpoint import load_checkpoint
+from scalenet_sim.data import Rollout, save_rollout
+from scalenet_sim.training import (
+    TrainConfig,
+    WindowDataset,
+    collate,
+    epoch_indices,
+    evaluate,
+    rmse_loss,
+    train,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _synthetic_rollout(seed: int, n_frames: int = 24, n: int = 6) -> Rollout:
+    """Vehicles that brake or accelerate smoothly (constant velocity is not exact)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n_frames) * 0.5
+    accel = rng.uniform(-1.5, 1.5, n)
+    speed0 = rng.uniform(15, 25, n)
+    x = rng.uniform(-30, 30, n) + speed0 * t[:, None] + 0.5 * accel * t[:, None] ** 2
+    states = np.zeros((n_frames, n, 5), dtype=np.float32)
+    states[..., 0] = x
+    states[..., 1] = rng.integers(0, 3, n) * 4.0
+    states[..., 2] = speed0 + accel * t[:, None]
+    lane = np.broadcast_to((states[0, :, 1] / 4).astype(np.int16), (n_frames, n)).copy()
+    valid = np.ones((n_frames, n), dtype=bool)
+    return Rollout(states, valid, lane, np.zeros_like(valid), t, seed=seed)
+
+
+@pytest.fixture(scope="module")
+def dataset_dir(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("data")
+    for seed in range(6):
+        split = "train" if seed < 4 else "val"
+        save_rollout(_synthetic_rollout(seed), root / "rollouts" / split / f"{seed:07d}.npz")
+    return root
+
+
+def test_loss_is_eq10_by_hand() -> None:
+    states = np.zeros((16, 3, 5))
+    states[:, 1, 0] = 10.0
+    states[:, 2, 0] = 20.0
+    valid = np.ones((16, 3), bool)
+    valid[12:, 2] = False  # vehicle 2 leaves after 2 future steps
+    batch = collate([(states, valid, 0, 2)])
+    predicted = batch.future.clone()
+    predicted[0, 1, :, 0] += 1.0  # 1 m off at all 8 steps
+    predicted[0, 2, :, 1] += 2.0  # 2 m off; only 4 of its steps are observed
+    expected = np.sqrt((8 * 1.0 + 4 * 4.0) / 2)  # eq. 10: the denominator counts vehicles
+    assert float(rmse_loss(predicted, batch)) == pytest.approx(expected)
+
+
+def test_collate_gives_the_future_in_the_last_step_ego_frame() -> None:
+    states = np.zeros((16, 2, 5))
+    states[:, 0, 4] = np.pi / 2  # the ego faces world +y
+    states[:, 1, :2] = [0.0, 10.0]
+    states[8:, 1, 1] = 10.0 + np.arange(1, 9)
+    batch = collate([(states, np.ones((16, 2), bool), 0, 2)])
+    np.testing.assert_allclose(batch.future[0, 1, :, 0], 10.0 + np.arange(1, 9), atol=1e-5)
+    np.testing.assert_allclose(batch.future[0, 1, :, 1], 0.0, atol=1e-5)
+    assert not batch.future_valid[0, 0].any() and batch.future_valid[0, 1].all()
+
+
+def test_balancing() -> None:
+    labels = np.array([0] * 5 + [1] * 20 + [2] * 200)
+    rng = np.random.default_rng(0)
+    down = epoch_indices(labels, "downsample", None, rng)
+    assert np.bincount(labels[down]).tolist() == [5, 5, 5]
+    over = epoch_indices(labels, "oversample", 300, rng)
+    assert len(over) == 300 and np.bincount(labels[over]).min() >= 99
+    assert sorted(epoch_indices(labels, "none", None, rng).tolist()) == list(range(225))
+
+
+@pytest.mark.parametrize("model", ["scalenet", "vlstm", "cslstm"])
+def test_training_reduces_the_loss_and_keeps_the_best(model, dataset_dir, tmp_path) -> None:
+    config = TrainConfig(
+        data=str(dataset_dir),
+        model=model,
+        epochs=(3, 1),
+        batch_size=16,
+        balance="none",
+        epoch_windows=128,
+        model_config={"encoder_hidden": 32, "decoder_hidden": 32} if model != "cslstm" else {},
+    )
+    result = train(config, tmp_path / "run", progress=False)
+    rows = list(csv.DictReader((tmp_path / "run" / "log.csv").open()))
+    assert [int(r["epoch"]) for r in rows] == [1, 2, 3, 4]
+    assert [int(r["phase"]) for r in rows] == [1, 1, 1, 2]
+    assert float(rows[-1]["train_loss"]) < float(rows[0]["train_loss"])
+    best, info = load_checkpoint(tmp_path / "run" / "best")
+    assert info.metadata["epoch"] == result["best_epoch"]
+    assert info.metadata["val"]["rmse_all"] == pytest.approx(result["best_val_rmse"])
+    val = WindowDataset(dataset_dir, "val")
+    assert len(val) < config.max_val_windows  # so validation used every window
+    assert evaluate(best, val, np.arange(len(val)))["rmse_all"] == pytest.approx(
+        result["best_val_rmse"], rel=1e-4
+    )
+    assert any((tmp_path / "run" / "tensorboard").iterdir())
+    with pytest.raises(FileExistsError, match="is not empty"):
+        train(config, tmp_path / "run", progress=False)
+
+
+def test_resume_continues_from_its_step(dataset_dir, tmp_path) -> None:
+    common = dict(
+        data=str(dataset_dir),
+        model="vlstm",
+        batch_size=16,
+        balance="none",
+        epoch_windows=64,
+        model_config={"encoder_hidden": 16, "decoder_hidden": 16},
+    )
+    straight = train(TrainConfig(epochs=(2, 1), **common), tmp_path / "a", progress=False)
+    first = TrainConfig(epochs=(2, 1), **common)
+    # An interrupted run: stop after 2 epochs by training a copy whose state we then resume.
+    partial = tmp_path / "b"
+    train(TrainConfig(epochs=(2, 0), **common), partial, progress=False)
+    recorded = json.loads((partial / "train_config.json").read_text())
+    recorded["epochs"] = [2, 1]
+    (partial / "train_config.json").write_text(json.dumps(recorded))
+    resumed = train(first, partial, resume=True, progress=False)
+    assert resumed["epochs_done"] == 3
+    rows = list(csv.DictReader((partial / "log.csv").open()))
+    assert [int(r["epoch"]) for r in rows] == [1, 2, 3]
+    a, _ = load_checkpoint(tmp_path / "a" / "last")
+    b, _ = load_checkpoint(partial / "last")
+    for key, tensor in a.state_dict().items():
+        torch.testing.assert_close(b.state_dict()[key], tensor, msg=key)
+    assert resumed["best_val_rmse"] == pytest.approx(straight["best_val_rmse"], rel=1e-5)
+
+
+@pytest.mark.slow
+def test_torchrun_two_processes_with_gloo(dataset_dir, tmp_path) -> None:
+    script = tmp_path / "run.py"
+    script.write_text(
+        "import sys\n"
+        "from scalenet_sim.training import TrainConfig, train\n"
+        f"config = TrainConfig(data={str(dataset_dir)!r}, model='scalenet', epochs=(1, 1),\n"
+        "    batch_size=8, balance='none', epoch_windows=64,\n"
+        "    model_config={'encoder_hidden': 16, 'decoder_hidden': 16})\n"
+        "print(train(config, sys.argv[1], progress=False))\n"
+    )
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "torch.distributed.run",
+            "--nproc_per_node=2",
+            "--standalone",
+            str(script),
+            str(tmp_path / "out"),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    rows = list(csv.DictReader((tmp_path / "out" / "log.csv").open()))
+    assert len(rows) == 2  # rank 0 alone writes the log
+    assert (tmp_path / "out" / "best" / "model.safetensors").exists()
