@@ -93,6 +93,27 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _evaluate_predictors(args: argparse.Namespace) -> int:
+    from scalenet_sim.accuracy import accuracy_report, plot_accuracy, write_report
+
+    report = accuracy_report(
+        args.data,
+        args.predictors.split(","),
+        split=args.split,
+        max_windows=args.max_windows,
+        seed=args.seed,
+    )
+    write_report(report, args.out)
+    if args.plot:
+        plot_accuracy(report, args.plot)
+    print("| predictor | RMSE 1 s | 2 s | 3 s | 4 s |")
+    print("|---|---|---|---|---|")
+    for name, values in report["results"].items():
+        r = values["rmse"]
+        print(f"| {name} | {r['1s']:.3f} | {r['2s']:.3f} | {r['3s']:.3f} | {r['4s']:.3f} |")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every sub-command."""
     from scalenet_sim import __version__
@@ -186,6 +207,23 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--resume", action="store_true", help="continue from OUT/state.pt")
     tr.add_argument("--no-progress", action="store_true")
     tr.set_defaults(handler=_train)
+
+    ev = commands.add_parser(
+        "evaluate-predictors",
+        help="RMSE at 1-4 s, per scene size and per manoeuvre on a dataset split",
+    )
+    ev.add_argument("--data", required=True, help="dataset directory")
+    ev.add_argument(
+        "--predictors",
+        default="cv,vlstm,cslstm,scalenet",
+        help="comma-separated names or checkpoint directories",
+    )
+    ev.add_argument("--split", default="test", choices=["train", "val", "test"])
+    ev.add_argument("--max-windows", type=int, help="a seeded random subset of the windows")
+    ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument("--out", required=True, help="JSON report to write")
+    ev.add_argument("--plot", help="PNG of RMSE at 4 s against vehicles in the scene")
+    ev.set_defaults(handler=_evaluate_predictors)
     return parser
 
 

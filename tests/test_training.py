@@ -177,3 +177,28 @@ def test_torchrun_two_processes_with_gloo(dataset_dir, tmp_path) -> None:
     rows = list(csv.DictReader((tmp_path / "out" / "log.csv").open()))
     assert len(rows) == 2  # rank 0 alone writes the log
     assert (tmp_path / "out" / "best" / "model.safetensors").exists()
+
+
+def test_accuracy_report_scores_cv_exactly_on_constant_velocity(tmp_path) -> None:
+    from scalenet_sim.accuracy import accuracy_report, plot_accuracy
+
+    for seed in range(2):
+        rollout = _synthetic_rollout(seed)
+        states = rollout.states.copy()
+        t = rollout.time[:, None]
+        states[..., 2] = states[0, :, 2]  # constant speed: x = x0 + v t
+        states[..., 0] = states[0, :, 0] + states[0, :, 2] * t
+        save_rollout(Rollout(states, rollout.valid, rollout.lane, rollout.crashed, rollout.time),
+                     tmp_path / "rollouts" / "test" / f"{seed:07d}.npz")
+    from scalenet_sim.predictors import load_predictor
+
+    untrained = load_predictor("vlstm", pretrained=False)
+    report = accuracy_report(tmp_path, ["cv", untrained], split="test", baseline="vlstm")
+    assert report["windows"] > 0
+    cv = report["results"]["cv"]
+    assert max(cv["rmse"].values()) < 1e-3
+    assert report["results"]["vlstm"]["rmse"]["4s"] > 0.01  # untrained weights
+    assert cv["improvement"]["4s"] > 0.9 and report["improvement_over"] == "vlstm"
+    assert sum(v["vehicles"] for v in cv["by_n_vehicles"].values()) == cv["vehicles"]
+    plot_accuracy(report, tmp_path / "fig7.png")
+    assert (tmp_path / "fig7.png").stat().st_size > 0
