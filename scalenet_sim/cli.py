@@ -114,6 +114,14 @@ def _evaluate_predictors(args: argparse.Namespace) -> int:
     return 0
 
 
+def _import_ngsim(args: argparse.Namespace) -> int:
+    from scalenet_sim.data.ngsim import import_ngsim
+
+    written = import_ngsim(args.csv, args.out, args.split, segment=args.segment)
+    print(f"wrote {len(written)} rollouts to {args.out}/rollouts/{args.split}/")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every sub-command."""
     from scalenet_sim import __version__
@@ -179,6 +187,16 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--no-progress", action="store_true", help="no progress bar")
     gen.set_defaults(handler=_generate_data)
 
+    ng = commands.add_parser(
+        "import-ngsim",
+        help="convert NGSIM trajectory CSV files into a dataset split (metres, 0.5 s grid)",
+    )
+    ng.add_argument("csv", nargs="+", help="NGSIM trajectory CSV file(s)")
+    ng.add_argument("--out", required=True, help="dataset directory")
+    ng.add_argument("--split", required=True, choices=["train", "val", "test"])
+    ng.add_argument("--segment", type=float, default=60.0, help="seconds per rollout")
+    ng.set_defaults(handler=_import_ngsim)
+
     tr = commands.add_parser(
         "train",
         help="train SCALE-Net, V-LSTM or CS-LSTM on a generated dataset",
@@ -218,7 +236,12 @@ def build_parser() -> argparse.ArgumentParser:
         default="cv,vlstm,cslstm,scalenet",
         help="comma-separated names or checkpoint directories",
     )
-    ev.add_argument("--split", default="test", choices=["train", "val", "test"])
+    ev.add_argument(
+        "--split",
+        default="test",
+        choices=["train", "val", "test", "all"],
+        help="'all' for a dataset held out as a whole (e.g. the congested one)",
+    )
     ev.add_argument("--max-windows", type=int, help="a seeded random subset of the windows")
     ev.add_argument("--seed", type=int, default=0)
     ev.add_argument("--out", required=True, help="JSON report to write")

@@ -122,7 +122,8 @@ class WindowDataset(torch.utils.data.Dataset):
 
     Args:
         directory: dataset directory (with ``rollouts/<split>/*.npz``), or a list of rollouts.
-        split: ``train``, ``val`` or ``test`` (ignored for a list of rollouts).
+        split: ``train``, ``val``, ``test``, or ``all`` (every split: for a dataset held out
+            as a whole); ignored for a list of rollouts.
         include_crash: keep windows that contain a crash.
         stride: frames between window starts.
         radius: sensing radius [m].
@@ -137,11 +138,12 @@ class WindowDataset(torch.utils.data.Dataset):
         radius: float = 50.0,
     ) -> None:
         if isinstance(directory, str | os.PathLike):
-            folder = Path(directory) / "rollouts" / split
-            files = sorted(folder.glob("*.npz"))
+            pattern = f"rollouts/{'*' if split == 'all' else split}/*.npz"
+            files = sorted(Path(directory).glob(pattern))
             if not files:
                 raise FileNotFoundError(
-                    f"no rollouts in {folder}; generate them with `scalenet-sim generate-data`"
+                    f"no rollouts match {Path(directory) / pattern}; generate them with "
+                    "`scalenet-sim generate-data` or import NGSIM with `scalenet-sim import-ngsim`"
                 )
             self.rollouts = [load_rollout(f) for f in files]
         else:

@@ -188,3 +188,32 @@ def test_splits_are_disjoint_and_cover_every_rollout() -> None:
     splits = [config.split_of(i) for i in range(23)]
     assert splits.count("train") == 18 and splits.count("val") == 2 and splits.count("test") == 3
     assert splits == sorted(splits, key=["train", "val", "test"].index)
+
+
+def test_import_ngsim_into_a_dataset_split_and_train_on_it(tmp_path) -> None:
+    from scalenet_sim.cli import main
+    from scalenet_sim.training import WindowDataset
+
+    csv_path = tmp_path / "i80-3.csv"
+    _write_ngsim(csv_path, _ngsim_rows())
+    assert (
+        main(
+            [
+                "import-ngsim",
+                str(csv_path),
+                "--out",
+                str(tmp_path / "ds"),
+                "--split",
+                "test",
+                "--segment",
+                "60",
+            ]
+        )
+        == 0
+    )
+    dataset = WindowDataset(tmp_path / "ds", "test")
+    assert len(dataset) > 0 and dataset[0][0].shape[0] == 16
+    # Importing the same file again is refused: nothing is overwritten.
+    assert (
+        main(["import-ngsim", str(csv_path), "--out", str(tmp_path / "ds"), "--split", "test"]) == 2
+    )

@@ -188,8 +188,10 @@ def test_accuracy_report_scores_cv_exactly_on_constant_velocity(tmp_path) -> Non
         t = rollout.time[:, None]
         states[..., 2] = states[0, :, 2]  # constant speed: x = x0 + v t
         states[..., 0] = states[0, :, 0] + states[0, :, 2] * t
-        save_rollout(Rollout(states, rollout.valid, rollout.lane, rollout.crashed, rollout.time),
-                     tmp_path / "rollouts" / "test" / f"{seed:07d}.npz")
+        save_rollout(
+            Rollout(states, rollout.valid, rollout.lane, rollout.crashed, rollout.time),
+            tmp_path / "rollouts" / "test" / f"{seed:07d}.npz",
+        )
     from scalenet_sim.predictors import load_predictor
 
     untrained = load_predictor("vlstm", pretrained=False)

@@ -28,7 +28,7 @@ import numpy as np
 
 from scalenet_sim.data.rollout import GRID_DT, Rollout
 
-__all__ = ["FEET", "REQUIRED_COLUMNS", "read_ngsim"]
+__all__ = ["FEET", "REQUIRED_COLUMNS", "import_ngsim", "read_ngsim"]
 
 FEET = 0.3048  # [m / ft]
 REQUIRED_COLUMNS = ("Vehicle_ID", "Frame_ID", "Local_X", "Local_Y", "Lane_ID")
@@ -133,3 +133,29 @@ def read_ngsim(path: str | os.PathLike[str], segment: float = 60.0) -> list[Roll
                     "vehicle_ids": seg_vehicles.tolist(), "n_vehicles_in_file": len(ids)},
         ))
     return rollouts
+
+
+def import_ngsim(
+    paths: list[str | os.PathLike[str]],
+    directory: str | os.PathLike[str],
+    split: str,
+    segment: float = 60.0,
+) -> list[Path]:
+    """Convert NGSIM CSV files into rollouts of a dataset directory's ``split``.
+
+    The paper tests on the third I-80 recording and trains on the others: import each file into
+    the split it belongs to. Files already imported are refused (rollouts are never overwritten).
+
+    Returns:
+        The rollout files written.
+    """
+    from scalenet_sim.data.rollout import save_rollout
+
+    if split not in ("train", "val", "test"):
+        raise ValueError(f"split must be train, val or test; got {split!r}")
+    written = []
+    for path in paths:
+        for rollout in read_ngsim(path, segment=segment):
+            name = f"ngsim-{Path(path).stem}-{int(rollout.time[0]):06d}.npz"
+            written.append(save_rollout(rollout, Path(directory) / "rollouts" / split / name))
+    return written

@@ -1,0 +1,64 @@
+"""Generation with the real highway-env: the 0.5 s grid, determinism, splits, resuming."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from scalenet_sim.data import load_rollout, scene_windows
+from scalenet_sim.data.generate import GenerationConfig, generate_dataset, rollout_highway
+
+pytestmark = pytest.mark.slow
+
+SMALL = dict(duration=8.0, vehicles_count=(8, 12), vehicles_density=(1.0, 2.0), lanes_count=(2, 3))
+
+
+def test_rollout_frames_lie_on_the_simulators_half_second_grid() -> None:
+    for frequency in (10, 20):
+        rollout = rollout_highway(GenerationConfig(simulation_frequency=frequency, **SMALL), 0)
+        # The simulator's own clock (frames / simulation_frequency) at every recorded frame.
+        np.testing.assert_allclose(rollout.time, np.arange(17) * 0.5)
+        # Recorded velocities agree with the displacement between frames (IDM accelerations are
+        # at most a few m/s², so the mismatch over 0.5 s stays well under a metre).
+        both = rollout.valid[1:] & rollout.valid[:-1] & ~rollout.crashed[1:]
+        step = rollout.states[1:, :, :2] - rollout.states[:-1, :, :2]
+        mean_velocity = 0.5 * (rollout.states[1:, :, 2:4] + rollout.states[:-1, :, 2:4])
+        mismatch = np.linalg.norm(step - 0.5 * mean_velocity, axis=-1)[both]
+        assert np.percentile(mismatch, 95) < 0.3
+        assert len(scene_windows(rollout)) > 0
+
+
+def test_congested_rollouts_are_slow() -> None:
+    config = GenerationConfig(congested_fraction=1.0, congested_speed=(4.0, 8.0), **SMALL)
+    rollout = rollout_highway(config, 1)
+    speeds = np.linalg.norm(rollout.states[-1, :, 2:4], axis=-1)[rollout.valid[-1]]
+    assert rollout.source["traffic"]["congested"] and np.median(speeds) < 9.0
+
+
+def test_dataset_is_deterministic_split_by_seed_and_resumable(tmp_path) -> None:
+    config = GenerationConfig(rollouts=5, seed=100, **SMALL)
+    one = generate_dataset(config, tmp_path / "one", workers=1, progress=False)
+    two = generate_dataset(config, tmp_path / "two", workers=2, progress=False)
+    seeds = [s for split in one["splits"].values() for s in split["seeds"]]
+    assert sorted(seeds) == list(range(100, 105))  # every rollout in exactly one split
+    assert [one["splits"][s]["seeds"] for s in one["splits"]] == [[100, 101, 102, 103], [], [104]]
+    for path in sorted((tmp_path / "one" / "rollouts").rglob("*.npz")):
+        a = load_rollout(path)
+        b = load_rollout(tmp_path / "two" / path.relative_to(tmp_path / "one"))
+        np.testing.assert_array_equal(a.states, b.states)
+        np.testing.assert_array_equal(a.valid, b.valid)
+    assert one["splits"] == two["splits"]
+    manifest = json.loads((tmp_path / "one" / "manifest.json").read_text())
+    assert manifest["versions"]["highway-env"] and manifest["config"]["rollouts"] == 5
+    # Resuming: a missing rollout is simulated again, the others are kept as they are.
+    victim = tmp_path / "one" / "rollouts" / "train" / "0000101.npz"
+    kept = tmp_path / "one" / "rollouts" / "train" / "0000100.npz"
+    before = kept.stat().st_mtime_ns
+    victim.unlink()
+    generate_dataset(config, tmp_path / "one", workers=1, progress=False)
+    assert victim.exists() and kept.stat().st_mtime_ns == before
+    # A different config in the same directory is refused, not mixed in.
+    with pytest.raises(ValueError, match="different config"):
+        generate_dataset(GenerationConfig(rollouts=6, seed=100, **SMALL), tmp_path / "one")
