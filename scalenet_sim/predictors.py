@@ -46,6 +46,7 @@ __all__ = [
     "Predictor",
     "available_predictors",
     "load_predictor",
+    "quantize_int8",
     "register_predictor",
 ]
 
@@ -181,6 +182,8 @@ class NeuralPredictor(Predictor):
         info: the checkpoint it came from, if any (``info.metadata`` has its provenance).
         device: where to run it.
         radius: sensing radius [m].
+        precision: ``"fp32"``, or ``"int8"`` — the LSTMs and linear layers dynamically quantised
+            to int8 weights (CPU only; ``benchmarks/precision.py`` measures speed and accuracy).
     """
 
     def __init__(
@@ -189,10 +192,18 @@ class NeuralPredictor(Predictor):
         info: CheckpointInfo | None = None,
         device: str | torch.device = "cpu",
         radius: float = 50.0,
+        precision: str = "fp32",
     ) -> None:
         super().__init__(radius)
+        if precision not in ("fp32", "int8"):
+            raise ValueError(f"precision must be 'fp32' or 'int8'; got {precision!r}")
         self.device = torch.device(device)
+        if precision == "int8" and self.device.type != "cpu":
+            raise ValueError("precision='int8' (dynamic quantisation) runs on the CPU only")
+        self.precision = precision
         self.model = model.to(self.device).eval()
+        if precision == "int8":
+            self.model = quantize_int8(self.model)
         self.info = info
         self.name = model.model_type
         self.history_steps = model.config.history_steps
@@ -202,6 +213,21 @@ class NeuralPredictor(Predictor):
     def predict_tensors(self, scene: SceneTensors) -> torch.Tensor:
         """Run the network on the scene."""
         return self.model(scene.to(self.device))
+
+
+def quantize_int8(model: TrajectoryModel) -> TrajectoryModel:
+    """A copy of ``model`` with its LSTMs and linear layers dynamically quantised to int8."""
+    import copy
+    import warnings
+
+    with warnings.catch_warnings():
+        # torch.ao.quantization is marked deprecated in favour of torchao; its dynamic
+        # quantisation still works in the supported torch range and needs no extra package.
+        warnings.simplefilter("ignore", DeprecationWarning)
+        warnings.simplefilter("ignore", UserWarning)
+        return torch.ao.quantization.quantize_dynamic(
+            copy.deepcopy(model), {torch.nn.LSTM, torch.nn.Linear}, dtype=torch.qint8
+        )
 
 
 PredictorFactory = Callable[..., Predictor]
@@ -226,10 +252,15 @@ def available_predictors() -> list[str]:
 
 def _learned_factory(model_type: str) -> PredictorFactory:
     def factory(
-        pretrained: bool = True, device: str | torch.device = "cpu", radius: float = 50.0
+        pretrained: bool = True,
+        device: str | torch.device = "cpu",
+        radius: float = 50.0,
+        precision: str = "fp32",
     ) -> Predictor:
         if not pretrained:
-            return NeuralPredictor(build_model(model_type), device=device, radius=radius)
+            return NeuralPredictor(
+                build_model(model_type), device=device, radius=radius, precision=precision
+            )
         path = SHIPPED_CHECKPOINTS / model_type
         if not (path / "config.json").is_file():
             raise FileNotFoundError(
@@ -238,7 +269,7 @@ def _learned_factory(model_type: str) -> PredictorFactory:
                 "or the path of a checkpoint directory you trained"
             )
         model, info = load_checkpoint(path, device)
-        return NeuralPredictor(model, info, device=device, radius=radius)
+        return NeuralPredictor(model, info, device=device, radius=radius, precision=precision)
 
     return factory
 
@@ -294,8 +325,11 @@ def load_predictor(
         return factory(**arguments)
     path = Path(name_or_path)
     if path.exists():
+        unknown = sorted(set(kwargs) - {"precision"})
+        if unknown:
+            raise ValueError(f"a checkpoint predictor does not take the argument(s) {unknown}")
         model, info = load_checkpoint(path, device)
-        return NeuralPredictor(model, info, device=device, radius=radius)
+        return NeuralPredictor(model, info, device=device, radius=radius, **kwargs)
     raise ValueError(
         f"unknown predictor {str(name_or_path)!r}: expected one of {available_predictors()} or the "
         "path of a checkpoint directory"

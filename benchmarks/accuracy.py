@@ -1,0 +1,114 @@
+"""Accuracy report (the paper's Table II and Fig. 7 on highway-env) and shipping of checkpoints.
+
+Scores CV, V-LSTM, CS-LSTM and SCALE-Net on the held-out test split of the training dataset and
+on a held-out *congested* dataset generated with settings the training data never used, writes
+``benchmarks/results/accuracy.json`` and ``accuracy_fig7.png``, and — with ``--ship`` — copies
+each run's best checkpoint into ``scalenet_sim/checkpoints/<model>/`` with its provenance (data
+recipe, schedule, wall time, validation and test metrics) in ``config.json``.
+
+    python benchmarks/accuracy.py --data data/highway-v1 --congested data/congested-test --runs runs
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+from pathlib import Path
+
+from scalenet_sim.accuracy import accuracy_report, plot_accuracy
+from scalenet_sim.checkpoint import load_checkpoint, save_checkpoint
+from scalenet_sim.predictors import SHIPPED_CHECKPOINTS, NeuralPredictor
+
+ROOT = Path(__file__).resolve().parent
+MODELS = ("vlstm", "cslstm", "scalenet")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--data", type=Path, required=True, help="training dataset directory")
+    parser.add_argument("--congested", type=Path, help="held-out congested dataset directory")
+    parser.add_argument("--runs", type=Path, required=True, help="directory of runs/<model>/")
+    parser.add_argument("--max-windows", type=int, default=20000)
+    parser.add_argument("--out", type=Path, default=ROOT / "results" / "accuracy.json")
+    parser.add_argument(
+        "--ship", action="store_true", help="copy best checkpoints into the package"
+    )
+    args = parser.parse_args()
+
+    predictors = {"cv": "cv"}
+    for model in MODELS:
+        best = args.runs / model / "best"
+        if (best / "config.json").exists():
+            network, info = load_checkpoint(best)
+            predictors[model] = NeuralPredictor(network, info)
+    reports = {
+        "test": accuracy_report(
+            args.data, list(predictors.values()), split="test", max_windows=args.max_windows
+        )
+    }
+    if args.congested:
+        reports["congested"] = accuracy_report(
+            args.congested, list(predictors.values()), split="all", max_windows=args.max_windows
+        )
+    manifest = json.loads((args.data / "manifest.json").read_text())
+    document = {"reports": reports, "data_manifest": manifest, "runs": {}}
+    for model in predictors:
+        if model == "cv":
+            continue
+        run = args.runs / model
+        log = list(csv.DictReader((run / "log.csv").open()))
+        document["runs"][model] = {
+            "train_config": json.loads((run / "train_config.json").read_text()),
+            "epochs_done": len(log),
+            "wall_s": float(log[-1]["wall_s"]),
+        }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(document, indent=1, default=str) + "\n")
+    plot_accuracy(reports["test"], args.out.with_name("accuracy_fig7.png"))
+    if "congested" in reports:
+        plot_accuracy(reports["congested"], args.out.with_name("accuracy_congested.png"))
+    for split, report in reports.items():
+        print(f"\n{split} ({report['windows']} windows)")
+        print("| predictor | 1 s | 2 s | 3 s | 4 s | 4 s vs CV | 4 s, ≥ 8 vehicles |")
+        print("|---|---|---|---|---|---|---|")
+        cv4 = report["results"]["cv"]["rmse"]["4s"]
+        for name, values in report["results"].items():
+            r = values["rmse"]
+            dense = _dense_rmse(values)
+            print(
+                f"| {name} | {r['1s']:.3f} | {r['2s']:.3f} | {r['3s']:.3f} | {r['4s']:.3f} | "
+                f"{r['4s'] / cv4:.2f}× | {dense:.3f} |"
+            )
+    if args.ship:
+        for model in predictors:
+            if model == "cv":
+                continue
+            network, info = load_checkpoint(args.runs / model / "best")
+            metadata = {
+                **info.metadata,
+                "data_recipe": manifest["config"],
+                "data_versions": manifest["versions"],
+                "schedule": document["runs"][model]["train_config"],
+                "training_wall_s": document["runs"][model]["wall_s"],
+                "test_metrics": {
+                    split: report["results"][model] for split, report in reports.items()
+                },
+            }
+            target = SHIPPED_CHECKPOINTS / model
+            save_checkpoint(network, target, metadata=metadata, overwrite=True)
+            print(f"shipped {model} -> {target}")
+
+
+def _dense_rmse(values: dict) -> float:
+    """RMSE at 4 s over the scenes with 8 or more vehicles."""
+    total = count = 0.0
+    for n, entry in values["by_n_vehicles"].items():
+        if int(n) >= 8 and entry["vehicles"]:
+            total += entry["4s"] ** 2 * entry["vehicles"]
+            count += entry["vehicles"]
+    return (total / count) ** 0.5 if count else float("nan")
+
+
+if __name__ == "__main__":
+    main()
