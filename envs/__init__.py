@@ -1,1 +1,21 @@
-"""The Gymnasium layer of scalenet-sim: highway-env scenes, observation wrapper, registration."""
+"""The Gymnasium layer of scalenet-sim: history, observation wrapper, density, registration."""
+
+from __future__ import annotations
+
+from envs.registration import register_envs
+
+register_envs()
+
+__all__ = ["RandomDensity", "ScaleNetObservation", "register_envs"]
+
+
+def __getattr__(name: str):  # the wrappers import highway-env and torch: load them on use
+    if name == "ScaleNetObservation":
+        from envs.wrapper import ScaleNetObservation
+
+        return ScaleNetObservation
+    if name == "RandomDensity":
+        from envs.density import RandomDensity
+
+        return RandomDensity
+    raise AttributeError(name)

@@ -12,17 +12,12 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from envs.history import vehicle_state
+
 __all__ = ["GRID_DT", "check_grid_timing", "record_scene", "vehicle_state"]
 
 #: The model's time grid [s].
 GRID_DT = 0.5
-
-
-def vehicle_state(vehicle: Any) -> np.ndarray:
-    """``[5]`` float64 (x, y, vx, vy, heading) of a highway-env vehicle, world frame."""
-    x, y = vehicle.position
-    vx, vy = vehicle.velocity
-    return np.array([x, y, vx, vy, vehicle.heading], dtype=np.float64)
 
 
 def check_grid_timing(env: gym.Env) -> None:

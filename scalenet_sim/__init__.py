@@ -11,6 +11,16 @@ __version__ = "0.1.0"
 from scalenet_sim.graph import SceneGraph, build_scene_graph, build_scene_graph_batch
 from scalenet_sim.predictors import Prediction, Predictor, load_predictor
 
+
+def _register_envs() -> None:
+    # String entry points only: registering imports gymnasium, not highway-env or the wrapper.
+    from envs.registration import register_envs
+
+    register_envs()
+
+
+_register_envs()
+
 __all__ = [
     "Prediction",
     "Predictor",

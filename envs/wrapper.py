@@ -1,0 +1,311 @@
+"""``ScaleNetObservation``: highway-env scenes as SCALE-Net graphs with predicted trajectories.
+
+At every reset and step the wrapper
+
+1. records every vehicle at every *simulation frame* (a hook on the road's ``step``), so the
+   history is right whatever the policy and simulation frequencies (:mod:`envs.history`);
+2. takes the vehicles within ``radius`` of the ego now, samples their last 3.5 s on the 0.5 s grid,
+   builds the scene graph (eqs. 1–5) and runs the predictor once for all of them;
+3. returns a ``gymnasium.spaces.Dict`` observation (ego in slot 0, the ``max_vehicles`` nearest
+   others in slots 1..M, every array in the ego frame *now*):
+
+   ==================== ================ =====================================================
+   key                  shape, dtype     content
+   ==================== ================ =====================================================
+   ``observation``      wrapped env's    the wrapped env's own observation, unchanged
+   ``nodes``            [M+1, 5] f32     X (eq. 1) now: x, y [m], vx, vy [m/s], heading [rad]
+   ``edges``            [M+1, M+1, 4]    Ê now, row-normalised over *every* vehicle in range
+   ``node_mask``        [M+1] int8       slot holds a vehicle
+   ``history``          [8, M+1, 5] f32  the slots over the last 3.5 s (0.5 s grid)
+   ``history_mask``     [8, M+1] int8    observed then
+   ``predictions``      [M, 8, 2] f32    slot 1..M's predicted positions at +0.5 … +4.0 s [m]
+   ``prediction_mask``  [M] int8         slot has a prediction
+   ==================== ================ =====================================================
+
+   Values are clipped to the declared bounds (positions ±(radius + 320) m, velocities ±80 m/s,
+   headings ±π), so the observation always lies in its space.
+
+``info`` gains ``prediction_ms`` (wall time of the predictor call), ``vehicles_in_range``,
+``vehicles_dropped`` (in range beyond the M slots), ``slot_vehicle_ids`` (the history's stable ids,
+−1 for empty slots) and ``measured_density`` (vehicles per km per lane: the vehicles within
+``radius`` of the ego, the ego included, over ``2·radius`` of road and the ego's lane count).
+
+``predictor="oracle"`` gives the true future instead: a deep copy of the environment is simulated
+4 s ahead frame by frame with the ego holding its current action — privileged information, an upper
+bound for what prediction can give an agent, never a predictor.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from gymnasium import spaces
+
+from envs.history import VehicleHistory
+from scalenet_sim.graph import normalize_edges
+from scalenet_sim.predictors import ConstantVelocityPredictor, Predictor, load_predictor
+
+__all__ = ["ORACLE", "ScaleNetObservation"]
+
+ORACLE = "oracle"
+_VELOCITY_BOUND = 80.0  # [m/s] beyond any highway-env speed
+_MOTION_BOUND = 320.0  # [m] 4 s at 80 m/s, relative to the ego
+
+
+def _check_highway_env(env: gym.Env) -> None:
+    from highway_env.envs.common.abstract import AbstractEnv
+    from highway_env.envs.common.observation import MultiAgentObservation
+
+    base = env.unwrapped
+    if not isinstance(base, AbstractEnv):
+        raise TypeError(
+            "ScaleNetObservation wraps highway-env environments (highway_env.envs.common."
+            f"abstract.AbstractEnv); got {type(base).__module__}.{type(base).__name__}"
+        )
+    controlled = base.config.get("controlled_vehicles", 1)
+    if controlled != 1 or isinstance(
+        getattr(base, "observation_type", None), MultiAgentObservation
+    ):
+        raise ValueError(
+            "ScaleNetObservation needs a single-agent highway-env configuration; this one has "
+            f"controlled_vehicles={controlled} and observation "
+            f"{type(getattr(base, 'observation_type', None)).__name__}"
+        )
+
+
+class ScaleNetObservation(gym.Wrapper):
+    """Add the SCALE-Net graph and predicted trajectories to a highway-env observation.
+
+    Args:
+        env: a single-agent highway-env environment.
+        predictor: a name or checkpoint path for :func:`scalenet_sim.load_predictor`, a
+            :class:`~scalenet_sim.predictors.Predictor`, or ``"oracle"`` (privileged truth).
+        max_vehicles: M, the number of non-ego slots.
+        radius: sensing radius around the ego [m].
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        predictor: str | Predictor = "scalenet",
+        max_vehicles: int = 16,
+        radius: float = 50.0,
+    ) -> None:
+        _check_highway_env(env)
+        super().__init__(env)
+        if isinstance(max_vehicles, bool) or not isinstance(max_vehicles, int) or max_vehicles < 1:
+            raise ValueError(f"max_vehicles must be a positive integer; got {max_vehicles!r}")
+        self.max_vehicles = max_vehicles
+        self.radius = float(radius)
+        self.oracle = isinstance(predictor, str) and predictor == ORACLE
+        self.scene_builder = ConstantVelocityPredictor(radius=self.radius)
+        self.predictor = None if self.oracle else load_predictor(predictor, radius=self.radius)
+        model = self.predictor or self.scene_builder
+        self.history_steps = model.history_steps
+        self.future_steps = model.future_steps
+        self.dt = model.dt
+        self.history = VehicleHistory(steps=self.history_steps, dt=self.dt)
+        self._last_action: Any = None
+        m = max_vehicles
+        position = self.radius + _MOTION_BOUND
+        state_low = np.array(
+            [-position, -position, -_VELOCITY_BOUND, -_VELOCITY_BOUND, -np.pi], dtype=np.float32
+        )
+        self._state_low, self._state_high = state_low, -state_low
+        self._position_bound = np.float32(position)
+        self.observation_space = spaces.Dict(
+            {
+                "observation": env.observation_space,
+                "nodes": spaces.Box(
+                    np.tile(state_low, (m + 1, 1)),
+                    np.tile(-state_low, (m + 1, 1)),
+                    dtype=np.float32,
+                ),
+                "edges": spaces.Box(0.0, 1.0, (m + 1, m + 1, 4), dtype=np.float32),
+                "node_mask": spaces.MultiBinary(m + 1),
+                "history": spaces.Box(
+                    np.tile(state_low, (self.history_steps, m + 1, 1)),
+                    np.tile(-state_low, (self.history_steps, m + 1, 1)),
+                    dtype=np.float32,
+                ),
+                "history_mask": spaces.MultiBinary((self.history_steps, m + 1)),
+                "predictions": spaces.Box(
+                    -position, position, (m, self.future_steps, 2), dtype=np.float32
+                ),
+                "prediction_mask": spaces.MultiBinary(m),
+            }
+        )
+
+    # ------------------------------------------------------------------ recording
+
+    @property
+    def _clock(self) -> float:
+        base = self.env.unwrapped
+        return base.steps / base.config["simulation_frequency"]
+
+    def _hook_road(self) -> None:
+        """Record every simulation frame: wrap this episode's ``road.step``."""
+        base = self.env.unwrapped
+        road = base.road
+        original = type(road).step.__get__(road)
+        frequency = base.config["simulation_frequency"]
+
+        def step(dt: float) -> None:
+            original(dt)
+            # AbstractEnv._simulate increments ``steps`` after ``road.step``.
+            self.history.record((base.steps + 1) / frequency, road.vehicles)
+
+        road.step = step
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
+        """Reset the env and the history, and observe."""
+        obs, info = self.env.reset(seed=seed, options=options)
+        self.history.reset()
+        self._hook_road()
+        self.history.record(self._clock, self.env.unwrapped.road.vehicles)
+        self._last_action = None
+        return self._observe(obs, info)
+
+    def step(self, action: Any) -> tuple[dict, float, bool, bool, dict]:
+        """Step the env (its frames are recorded as they are simulated), and observe."""
+        self._last_action = action
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        # Frames came through the hook; a no-op if the last one is already there.
+        self.history.record(self._clock, self.env.unwrapped.road.vehicles)
+        observation, info = self._observe(obs, info)
+        return observation, reward, terminated, truncated, info
+
+    # ------------------------------------------------------------------ observing
+
+    def _in_range(self) -> tuple[int, list[int], dict[int, Any]]:
+        base = self.env.unwrapped
+        ego = base.vehicle
+        ego_id = self.history.vehicle_id(ego)
+        objects = {self.history.vehicle_id(v): v for v in base.road.vehicles}
+        ego_position = np.asarray(ego.position, dtype=np.float64)
+        near = []
+        for vid, vehicle in objects.items():
+            if vid == ego_id:
+                continue
+            distance = float(np.linalg.norm(np.asarray(vehicle.position) - ego_position))
+            if distance <= self.radius:
+                near.append((distance, vid))
+        near.sort()
+        return ego_id, [vid for _, vid in near], objects
+
+    def _observe(self, obs: Any, info: dict) -> tuple[dict, dict]:
+        m = self.max_vehicles
+        ego_id, in_range, objects = self._in_range()
+        ids = [ego_id, *in_range]
+        states, valid = self.history.grid(ids)
+        scene, _ = self.scene_builder.scene_tensors([states], [valid], [0])
+        started = time.perf_counter()
+        if self.oracle:
+            future = self._oracle_future(ids, objects)
+        else:
+            assert self.predictor is not None
+            with torch.inference_mode():
+                future = self.predictor.predict_tensors(scene)[0].float().cpu().numpy()
+        prediction_ms = (time.perf_counter() - started) * 1e3
+        slots = min(len(ids), m + 1)
+        graph_valid = scene.valid[0].numpy()  # [T, K+1]
+        edges = normalize_edges(scene.edges[0, -1], scene.valid[0, -1]).numpy()
+        nodes = np.zeros((m + 1, 5), np.float32)
+        nodes[:slots] = scene.nodes[0, -1, :slots].numpy()
+        edge_obs = np.zeros((m + 1, m + 1, 4), np.float32)
+        edge_obs[:slots, :slots] = edges[:slots, :slots]
+        node_mask = np.zeros(m + 1, np.int8)
+        node_mask[:slots] = graph_valid[-1, :slots]
+        history = np.zeros((self.history_steps, m + 1, 5), np.float32)
+        history[:, :slots] = scene.states_last[0, :, :slots].numpy()
+        history_mask = np.zeros((self.history_steps, m + 1), np.int8)
+        history_mask[:, :slots] = graph_valid[:, :slots]
+        predictions = np.zeros((m, self.future_steps, 2), np.float32)
+        prediction_mask = np.zeros(m, np.int8)
+        predicted = scene.target[0].numpy()
+        predictions[: slots - 1] = future[1:slots]
+        prediction_mask[: slots - 1] = predicted[1:slots]
+        observation = {
+            "observation": obs,
+            "nodes": np.clip(nodes, self._state_low, self._state_high),
+            "edges": np.clip(edge_obs, 0.0, 1.0),
+            "node_mask": node_mask,
+            "history": np.clip(history, self._state_low, self._state_high),
+            "history_mask": history_mask,
+            "predictions": np.clip(predictions, -self._position_bound, self._position_bound),
+            "prediction_mask": prediction_mask,
+        }
+        slot_ids = np.full(m + 1, -1, dtype=np.int64)
+        slot_ids[:slots] = ids[:slots]
+        info = dict(info)
+        info.update(
+            prediction_ms=prediction_ms,
+            vehicles_in_range=len(in_range),
+            vehicles_dropped=max(len(in_range) - m, 0),
+            slot_vehicle_ids=slot_ids,
+            measured_density=self._density(len(in_range) + 1),
+        )
+        return observation, info
+
+    def _density(self, vehicles: int) -> float:
+        base = self.env.unwrapped
+        lane_index = base.vehicle.lane_index
+        try:
+            lanes = len(base.road.network.graph[lane_index[0]][lane_index[1]])
+        except (KeyError, TypeError):
+            lanes = 1
+        return vehicles / (2.0 * self.radius / 1000.0) / max(lanes, 1)
+
+    # ------------------------------------------------------------------ oracle
+
+    def _oracle_future(self, ids: list[int], objects: dict[int, Any]) -> np.ndarray:
+        """True positions at +dt … +F·dt of ``ids`` in the ego frame now, ``[K+1, F, 2]``.
+
+        A deep copy of the environment is simulated frame by frame with the ego holding its
+        current action (idle before the first step); a vehicle that leaves the road in the copy
+        keeps its last position.
+        """
+        base = self.env.unwrapped
+        sim = copy.deepcopy(base)
+        sim.road.__dict__.pop("step", None)  # the copy must not feed this wrapper's history
+        order = {id(v): i for i, v in enumerate(base.road.vehicles)}
+        tracked = [sim.road.vehicles[order[id(objects[vid])]] for vid in ids]
+        frequency = sim.config["simulation_frequency"]
+        per_step = int(frequency // sim.config["policy_frequency"])
+        horizon = self.future_steps * self.dt
+        n_frames = int(np.ceil(horizon * frequency - 1e-9))
+        positions = np.zeros((n_frames + 1, len(ids), 2))
+        positions[0] = [v.position for v in tracked]
+        action = self._last_action
+        for frame in range(1, n_frames + 1):
+            if action is not None and sim.steps % per_step == 0:
+                sim.action_type.act(action)
+            sim.road.act()
+            sim.road.step(1.0 / frequency)
+            sim.steps += 1
+            on_road = {id(v) for v in sim.road.vehicles}
+            positions[frame] = [
+                v.position if id(v) in on_road else positions[frame - 1, i]
+                for i, v in enumerate(tracked)
+            ]
+        frame_times = np.arange(n_frames + 1) / frequency
+        targets = self.dt * np.arange(1, self.future_steps + 1)
+        world = np.stack(
+            [
+                np.stack(
+                    [np.interp(targets, frame_times, positions[:, i, c]) for c in range(2)], -1
+                )
+                for i in range(len(ids))
+            ]
+        )  # [K+1, F, 2]
+        ego = base.vehicle
+        cos, sin = np.cos(ego.heading), np.sin(ego.heading)
+        rel = world - np.asarray(ego.position)
+        return np.stack(
+            (cos * rel[..., 0] + sin * rel[..., 1], -sin * rel[..., 0] + cos * rel[..., 1]), -1
+        ).astype(np.float32)
