@@ -131,6 +131,8 @@ class ScaleNetObservation(gym.Wrapper):
         self.dt = model.dt
         self.history = VehicleHistory(steps=self.history_steps, dt=self.dt)
         self._last_action: Any = None
+        self._last_obs: dict | None = None
+        self._last_pose = (0.0, 0.0, 0.0)
         m = max_vehicles
         position = self.radius + _MOTION_BOUND
         state_low = np.array(
@@ -261,6 +263,9 @@ class ScaleNetObservation(gym.Wrapper):
             "predictions": np.clip(predictions, -self._position_bound, self._position_bound),
             "prediction_mask": prediction_mask,
         }
+        ego = self.env.unwrapped.vehicle
+        self._last_obs = observation
+        self._last_pose = (float(ego.position[0]), float(ego.position[1]), float(ego.heading))
         slot_ids = np.full(m + 1, -1, dtype=np.int64)
         slot_ids[:slots] = ids[:slots]
         info = dict(info)
@@ -281,6 +286,59 @@ class ScaleNetObservation(gym.Wrapper):
         except (KeyError, TypeError):
             lanes = 1
         return vehicles / (2.0 * self.radius / 1000.0) / max(lanes, 1)
+
+    # ------------------------------------------------------------------ rendering
+
+    def render(self) -> Any:
+        """The wrapped env's frame; in ``rgb_array`` mode with the predictions drawn on it.
+
+        Each predicted trajectory is a green polyline from the vehicle to its +4 s position (dots
+        every 0.5 s); with ``draw_history`` (an attribute, default True) the last 3.5 s of each
+        slot are drawn in grey.
+        """
+        frame = self.env.render()
+        if frame is None or self.env.render_mode != "rgb_array" or self._last_obs is None:
+            return frame
+        return self._draw(np.ascontiguousarray(frame))
+
+    draw_history = True
+
+    def _draw(self, frame: np.ndarray) -> np.ndarray:
+        import pygame
+
+        base = self.env.unwrapped
+        viewer = getattr(base, "viewer", None)
+        if viewer is None:
+            return frame
+        world_surface = viewer.sim_surface
+        ego_x, ego_y, ego_heading = self._last_pose
+        cos, sin = np.cos(ego_heading), np.sin(ego_heading)
+
+        def to_pixels(points: np.ndarray) -> list[tuple[int, int]]:
+            world_x = ego_x + cos * points[:, 0] - sin * points[:, 1]
+            world_y = ego_y + sin * points[:, 0] + cos * points[:, 1]
+            return [world_surface.pos2pix(x, y) for x, y in zip(world_x, world_y, strict=True)]
+
+        surface = pygame.surfarray.make_surface(np.swapaxes(frame, 0, 1))
+        obs = self._last_obs
+        if self.draw_history:
+            for slot in range(obs["nodes"].shape[0]):
+                seen = obs["history_mask"][:, slot].astype(bool)
+                if seen.sum() >= 2:
+                    pygame.draw.lines(
+                        surface,
+                        (150, 150, 150),
+                        False,
+                        to_pixels(obs["history"][seen, slot, :2]),
+                        2,
+                    )
+        for slot in np.flatnonzero(obs["prediction_mask"]):
+            start = obs["nodes"][slot + 1, None, :2]
+            points = to_pixels(np.concatenate([start, obs["predictions"][slot]]))
+            pygame.draw.lines(surface, (40, 180, 60), False, points, 2)
+            for point in points[1:]:
+                pygame.draw.circle(surface, (20, 120, 40), point, 2)
+        return np.swapaxes(pygame.surfarray.array3d(surface), 0, 1)
 
     # ------------------------------------------------------------------ oracle
 

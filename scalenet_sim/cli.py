@@ -122,6 +122,15 @@ def _import_ngsim(args: argparse.Namespace) -> int:
     return 0
 
 
+def _render(args: argparse.Namespace) -> int:
+    from envs.video import record_clip, write_clip
+
+    frames = record_clip(args.env, steps=args.steps, predictor=args.predictor, seed=args.seed)
+    path = write_clip(frames, args.out, fps=args.fps)
+    print(f"wrote {len(frames)} frames to {path}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every sub-command."""
     from scalenet_sim import __version__
@@ -225,6 +234,17 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--resume", action="store_true", help="continue from OUT/state.pt")
     tr.add_argument("--no-progress", action="store_true")
     tr.set_defaults(handler=_train)
+
+    rd = commands.add_parser(
+        "render", help="write a short clip of a registered env with the predictions drawn"
+    )
+    rd.add_argument("--env", default="highway-v0", help="id, with or without scalenet_sim/")
+    rd.add_argument("--out", required=True, help="FILE.gif or FILE.mp4 (never overwritten)")
+    rd.add_argument("--predictor", default="cv", help="predictor name, checkpoint or oracle")
+    rd.add_argument("--steps", type=int, default=30)
+    rd.add_argument("--seed", type=int, default=0)
+    rd.add_argument("--fps", type=int, default=4)
+    rd.set_defaults(handler=_render)
 
     ev = commands.add_parser(
         "evaluate-predictors",

@@ -313,3 +313,66 @@ def test_every_scenario_is_registered_with_a_string_entry_point() -> None:
         if str(spec.entry_point).startswith("highway_env") and not any(x in k for x in excluded)
     }
     assert driving == set(SCENARIO_IDS)
+
+
+@pytest.mark.slow
+def test_rendered_frames_show_the_predictions_and_clips_are_written(tmp_path) -> None:
+    from envs.video import record_clip, write_clip
+    from scalenet_sim.cli import main
+
+    env = _env(vehicles=20)
+    plain = gym.make(
+        "highway-v0",
+        render_mode="rgb_array",
+        config={"policy_frequency": 2, "vehicles_count": 20, "simulation_frequency": 10},
+    )
+    drawn = gym.make(
+        "scalenet_sim/highway-v0",
+        predictor="cv",
+        render_mode="rgb_array",
+        config={"policy_frequency": 2, "vehicles_count": 20},
+    )
+    plain.reset(seed=1)
+    obs, _ = drawn.reset(seed=1)
+    for _ in range(3):
+        plain.step(1)
+        obs, *_ = drawn.step(1)
+    a, b = plain.render(), drawn.render()
+    assert a.shape == b.shape and obs["prediction_mask"].any()
+    # The same scene; the only differences are the drawn trajectories, in green.
+    differ = np.any(a != b, axis=-1)
+    assert differ.sum() > 50
+    assert np.mean(b[differ][:, 1] > b[differ][:, 0]) > 0.5
+    env.close()
+    frames = record_clip("highway-fast-v0", steps=3)
+    assert len(frames) == 4 and frames[0].ndim == 3
+    assert write_clip(frames, tmp_path / "clip.gif").stat().st_size > 0
+    assert (
+        main(
+            [
+                "render",
+                "--env",
+                "highway-fast-v0",
+                "--steps",
+                "2",
+                "--out",
+                str(tmp_path / "clip.mp4"),
+            ]
+        )
+        == 0
+    )
+    assert (tmp_path / "clip.mp4").stat().st_size > 0
+    assert main(["render", "--steps", "1", "--out", str(tmp_path / "clip.mp4")]) == 2  # exists
+    # Gymnasium's RecordVideo on top.
+    from gymnasium.wrappers import RecordVideo
+
+    video = RecordVideo(
+        gym.make("scalenet_sim/highway-fast-v0", predictor="cv", render_mode="rgb_array"),
+        str(tmp_path / "videos"),
+        episode_trigger=lambda episode: True,
+    )
+    video.reset(seed=0)
+    for _ in range(3):
+        video.step(1)
+    video.close()
+    assert list((tmp_path / "videos").glob("*.mp4"))
