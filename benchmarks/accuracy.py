@@ -16,6 +16,8 @@ import csv
 import json
 from pathlib import Path
 
+import torch
+
 from scalenet_sim.accuracy import accuracy_report, plot_accuracy
 from scalenet_sim.checkpoint import load_checkpoint, save_checkpoint
 from scalenet_sim.predictors import SHIPPED_CHECKPOINTS, NeuralPredictor
@@ -42,6 +44,8 @@ def main() -> None:
         if (best / "config.json").exists():
             network, info = load_checkpoint(best)
             predictors[model] = NeuralPredictor(network, info)
+    if "scalenet" in predictors:
+        predictors["scalenet-without-interaction"] = _without_interaction(predictors["scalenet"])
     reports = {
         "test": accuracy_report(
             args.data, list(predictors.values()), split="test", max_windows=args.max_windows
@@ -53,8 +57,8 @@ def main() -> None:
         )
     manifest = json.loads((args.data / "manifest.json").read_text())
     document = {"reports": reports, "data_manifest": manifest, "runs": {}}
-    for model in predictors:
-        if model == "cv":
+    for model in MODELS:
+        if model not in predictors:
             continue
         run = args.runs / model
         log = list(csv.DictReader((run / "log.csv").open()))
@@ -81,8 +85,8 @@ def main() -> None:
                 f"{r['4s'] / cv4:.2f}× | {dense:.3f} |"
             )
     if args.ship:
-        for model in predictors:
-            if model == "cv":
+        for model in MODELS:
+            if model not in predictors:
                 continue
             network, info = load_checkpoint(args.runs / model / "best")
             metadata = {
@@ -98,6 +102,25 @@ def main() -> None:
             target = SHIPPED_CHECKPOINTS / model
             save_checkpoint(network, target, metadata=metadata, overwrite=True)
             print(f"shipped {model} -> {target}")
+
+
+class _Ablated(NeuralPredictor):
+    """SCALE-Net with its interaction features H^L replaced by zeros: does the LSTM use them?"""
+
+    def predict_tensors(self, scene):  # type: ignore[no-untyped-def]
+        model = self.model
+        original = model.step_features
+        model.step_features = lambda s, h: torch.zeros_like(original(s, h))
+        try:
+            return model(scene)
+        finally:
+            del model.step_features
+
+
+def _without_interaction(predictor: NeuralPredictor) -> NeuralPredictor:
+    ablated = _Ablated(predictor.model, predictor.info)
+    ablated.name = "scalenet-without-interaction"
+    return ablated
 
 
 def _dense_rmse(values: dict) -> float:

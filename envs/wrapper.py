@@ -25,7 +25,8 @@ At every reset and step the wrapper
    Values are clipped to the declared bounds (positions ±(radius + 320) m, velocities ±80 m/s,
    headings ±π), so the observation always lies in its space.
 
-``info`` gains ``prediction_ms`` (wall time of the predictor call), ``vehicles_in_range``,
+``info`` gains ``prediction_ms`` (wall time of the predictor call), ``history_ms`` (recording
+frames and sampling the grid) and ``graph_ms`` (building the graph), ``vehicles_in_range``,
 ``vehicles_dropped`` (in range beyond the M slots), ``slot_vehicle_ids`` (the history's stable ids,
 −1 for empty slots) and ``measured_density`` (vehicles per km per lane: the vehicles within
 ``radius`` of the ego, the ego included, over ``2·radius`` of road and the ego's lane count).
@@ -131,6 +132,7 @@ class ScaleNetObservation(gym.Wrapper):
         self.dt = model.dt
         self.history = VehicleHistory(steps=self.history_steps, dt=self.dt)
         self._last_action: Any = None
+        self._history_ms = 0.0
         self._last_obs: dict | None = None
         self._last_pose = (0.0, 0.0, 0.0)
         m = max_vehicles
@@ -179,8 +181,10 @@ class ScaleNetObservation(gym.Wrapper):
 
         def step(dt: float) -> None:
             original(dt)
+            started = time.perf_counter()
             # AbstractEnv._simulate increments ``steps`` after ``road.step``.
             self.history.record((base.steps + 1) / frequency, road.vehicles)
+            self._history_ms += (time.perf_counter() - started) * 1e3
 
         road.step = step
 
@@ -196,6 +200,7 @@ class ScaleNetObservation(gym.Wrapper):
     def step(self, action: Any) -> tuple[dict, float, bool, bool, dict]:
         """Step the env (its frames are recorded as they are simulated), and observe."""
         self._last_action = action
+        self._history_ms = 0.0
         obs, reward, terminated, truncated, info = self.env.step(action)
         # Frames came through the hook; a no-op if the last one is already there.
         self.history.record(self._clock, self.env.unwrapped.road.vehicles)
@@ -223,10 +228,14 @@ class ScaleNetObservation(gym.Wrapper):
 
     def _observe(self, obs: Any, info: dict) -> tuple[dict, dict]:
         m = self.max_vehicles
+        started = time.perf_counter()
         ego_id, in_range, objects = self._in_range()
         ids = [ego_id, *in_range]
         states, valid = self.history.grid(ids)
+        history_ms = self._history_ms + (time.perf_counter() - started) * 1e3
+        started = time.perf_counter()
         scene, _ = self.scene_builder.scene_tensors([states], [valid], [0])
+        graph_ms = (time.perf_counter() - started) * 1e3
         started = time.perf_counter()
         if self.oracle:
             future = self._oracle_future(ids, objects)
@@ -271,6 +280,8 @@ class ScaleNetObservation(gym.Wrapper):
         info = dict(info)
         info.update(
             prediction_ms=WallTime(prediction_ms),
+            history_ms=WallTime(history_ms),
+            graph_ms=WallTime(graph_ms),
             vehicles_in_range=len(in_range),
             vehicles_dropped=max(len(in_range) - m, 0),
             slot_vehicle_ids=slot_ids,

@@ -326,3 +326,19 @@ def test_int8_precision_is_close_to_fp32(rng) -> None:
     assert not np.array_equal(int8.future, fp32.future)  # it really is another computation
     with pytest.raises(ValueError, match="precision must be 'fp32' or 'int8'"):
         NeuralPredictor(model, precision="fp16")
+
+
+@pytest.mark.parametrize("name", LEARNED)
+def test_shipped_checkpoints_load_and_predict_finite_values(name, rng) -> None:
+    predictor = load_predictor(name)  # the trained weights inside the package
+    info = predictor.info
+    assert info is not None and info.model_type == name
+    for key in ("data_recipe", "schedule", "training_wall_s", "test_metrics"):
+        assert key in info.metadata, key
+    states, valid = highway_scene(rng, 8, spread=30.0)
+    prediction = predictor.predict(states, valid)
+    assert prediction.valid[1:].any() and np.isfinite(prediction.future).all()
+    # Trained on highway traffic: constant-speed vehicles stay within a few metres of CV at 1 s.
+    cv = load_predictor("cv").predict(states, valid)
+    gap = np.linalg.norm(prediction.future[prediction.valid, 1] - cv.future[cv.valid, 1], axis=-1)
+    assert np.median(gap) < 3.0

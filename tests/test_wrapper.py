@@ -376,3 +376,15 @@ def test_rendered_frames_show_the_predictions_and_clips_are_written(tmp_path) ->
         video.step(1)
     video.close()
     assert list((tmp_path / "videos").glob("*.mp4"))
+
+
+@pytest.mark.slow
+def test_default_predictor_is_the_shipped_scalenet() -> None:
+    env = gym.make("scalenet_sim/highway-v0", config={"vehicles_count": 20})
+    wrapper = _wrapper(env)
+    assert wrapper.predictor.name == "scalenet" and wrapper.predictor.info is not None
+    obs, info = env.reset(seed=0)
+    for _ in range(3):
+        obs, *_, info = env.step(1)
+    assert obs["prediction_mask"].any() and np.isfinite(obs["predictions"]).all()
+    assert float(info["prediction_ms"]) > 0
