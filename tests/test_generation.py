@@ -38,6 +38,13 @@ def test_congested_rollouts_are_slow() -> None:
 
 
 def test_dataset_is_deterministic_split_by_seed_and_resumable(tmp_path) -> None:
+    import gymnasium as gym
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    # Building an intersection env changes IDMVehicle's class constants in this process (a
+    # highway-env side effect); generation must not depend on it.
+    gym.make("intersection-v0").reset(seed=0)
+    assert IDMVehicle.DISTANCE_WANTED == 7
     config = GenerationConfig(rollouts=5, seed=100, **SMALL)
     one = generate_dataset(config, tmp_path / "one", workers=1, progress=False)
     two = generate_dataset(config, tmp_path / "two", workers=2, progress=False)

@@ -315,14 +315,16 @@ def test_missing_files_are_named(tmp_path, checkpoint) -> None:
         load_checkpoint(checkpoint)
 
 
-def test_int8_precision_is_close_to_fp32(rng) -> None:
+def test_int8_precision_runs_quantised_layers(rng) -> None:
+    # Speed and accuracy of int8 on trained weights are measured by benchmarks/precision.py (it
+    # is no faster here and much less accurate); this checks the path itself.
     states, valid = highway_scene(rng, 6, spread=20.0)
     torch.manual_seed(3)
     model = build_model("scalenet")
     fp32 = NeuralPredictor(model).predict(states, valid)
     int8 = NeuralPredictor(model, precision="int8").predict(states, valid)
     np.testing.assert_array_equal(int8.valid, fp32.valid)
-    assert np.abs(int8.future - fp32.future).max() < 0.1  # metres, untrained weights
+    assert np.abs(int8.future - fp32.future).max() < 0.1  # metres, on these untrained weights
     assert not np.array_equal(int8.future, fp32.future)  # it really is another computation
     with pytest.raises(ValueError, match="precision must be 'fp32' or 'int8'"):
         NeuralPredictor(model, precision="fp16")

@@ -215,7 +215,8 @@ def generate_dataset(
         directory: output directory. If it already holds a manifest, its config must equal
             ``config`` (a different config is refused rather than mixed in); finished rollouts are
             kept and only the missing ones are simulated.
-        workers: parallel worker processes (spawned, so safe with any start method).
+        workers: parallel worker processes (spawned, so safe with any start method; rollouts
+            always run in spawned workers, so the result never depends on the caller's process).
         progress: show a progress bar.
 
     Returns:
@@ -237,14 +238,14 @@ def generate_dataset(
     todo = [i for i in range(config.rollouts) if not _rollout_path(directory, config, i).exists()]
     jobs = [(config, i, str(directory)) for i in todo]
     bar = _progress(len(todo), "rollouts", progress)
-    if workers > 1 and len(jobs) > 1:
-        with multiprocessing.get_context("spawn").Pool(workers) as pool:
+    if jobs:
+        # Always in fresh spawned processes: highway-env mutates IDMVehicle's class constants
+        # when an intersection env is built (intersection_env.py sets DISTANCE_WANTED and the
+        # comfort accelerations on the class), so a rollout simulated in the caller's process
+        # could depend on what that process did before. Spawned workers only ever run rollouts.
+        with multiprocessing.get_context("spawn").Pool(max(1, min(workers, len(jobs)))) as pool:
             for _ in pool.imap_unordered(_worker, jobs):
                 bar.update(1)
-    else:
-        for job in jobs:
-            _worker(job)
-            bar.update(1)
     bar.close()
     manifest = _manifest(config, directory, count_windows, time.time() - started)
     tmp = manifest_path.with_suffix(".json.tmp")
