@@ -114,9 +114,8 @@ def run_demo(
         )
         for n in np.flatnonzero(scored)[:3]:
             say(
-                f"  vehicle {n:3d}: predicted +1 s {prediction.future[n, 1].round(1).tolist()} m, "
-                f"+4 s {prediction.future[n, 7].round(1).tolist()} m; "
-                f"truth +4 s {truth[n, 7].round(1).tolist()} m"
+                f"  vehicle {n:3d}: predicted +1 s {_xy(prediction.future[n, 1])}, "
+                f"+4 s {_xy(prediction.future[n, 7])}; truth +4 s {_xy(truth[n, 7])}"
             )
         if predicted == 0:
             ade[name] = fde[name] = float("nan")
@@ -129,3 +128,7 @@ def run_demo(
             f"FDE@4s {fde[name]:.2f} m"
         )
     return DemoResult(int(in_graph.sum()), predicted, ade, fde, latency)
+
+
+def _xy(point: np.ndarray) -> str:
+    return f"({point[0]:.1f}, {point[1]:.1f}) m"
