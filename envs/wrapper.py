@@ -48,7 +48,7 @@ import torch
 from gymnasium import spaces
 
 from envs.history import VehicleHistory
-from scalenet_sim.graph import normalize_edges
+from scalenet_sim.graph import normalize_edges, positions_to_frame
 from scalenet_sim.predictors import ConstantVelocityPredictor, Predictor, load_predictor
 
 __all__ = ["ORACLE", "ScaleNetObservation", "WallTime"]
@@ -394,8 +394,5 @@ class ScaleNetObservation(gym.Wrapper):
             ]
         )  # [K+1, F, 2]
         ego = base.vehicle
-        cos, sin = np.cos(ego.heading), np.sin(ego.heading)
-        rel = world - np.asarray(ego.position)
-        return np.stack(
-            (cos * rel[..., 0] + sin * rel[..., 1], -sin * rel[..., 0] + cos * rel[..., 1]), -1
-        ).astype(np.float32)
+        pose = np.array([*ego.position, ego.heading])
+        return positions_to_frame(world, pose).astype(np.float32)

@@ -9,7 +9,7 @@ from typing import TextIO
 
 import numpy as np
 
-from scalenet_sim.graph import build_scene_graph
+from scalenet_sim.graph import build_scene_graph, positions_to_frame
 from scalenet_sim.predictors import Predictor, load_predictor
 
 __all__ = ["DemoResult", "run_demo"]
@@ -94,12 +94,7 @@ def run_demo(
             f"heading {heading:+.3f} rad"
         )
     # Ground truth in the last-step ego frame, for vehicles observed over the whole future.
-    ego_last = history[-1, ego]
-    cos, sin = np.cos(ego_last[4]), np.sin(ego_last[4])
-    rel = states[8:, :, :2] - ego_last[:2]
-    truth = np.stack(
-        (cos * rel[..., 0] + sin * rel[..., 1], -sin * rel[..., 0] + cos * rel[..., 1]), axis=-1
-    ).transpose(1, 0, 2)  # [N, 8, 2]
+    truth = positions_to_frame(states[8:, :, :2], history[-1, ego]).transpose(1, 0, 2)  # [N, 8, 2]
     ade, fde, latency = {}, {}, {}
     predicted = 0
     for name, predictor, note in loaded:

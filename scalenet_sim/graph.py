@@ -49,6 +49,7 @@ __all__ = [
     "edge_features",
     "normalize_edges",
     "pad_scenes",
+    "positions_to_frame",
     "scene_tensors",
     "to_frame",
     "validate_scene",
@@ -256,6 +257,19 @@ def to_frame(states: torch.Tensor, origin: torch.Tensor) -> torch.Tensor:
         ),
         dim=-1,
     )
+
+
+def positions_to_frame(points: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    """World positions ``[..., 2]`` in the frame of the pose ``origin`` (x, y, …, heading last).
+
+    The numpy counterpart of :func:`to_frame` for positions only (it calls it).
+    """
+    points = np.asarray(points, dtype=np.float64)
+    states = np.zeros((*points.shape[:-1], 5))
+    states[..., :2] = points
+    pose = np.zeros(5)
+    pose[[0, 1, 4]] = np.asarray(origin, dtype=np.float64)[[0, 1, -1]]
+    return to_frame(torch.from_numpy(states), torch.from_numpy(pose)).numpy()[..., :2]
 
 
 def edge_features(nodes: torch.Tensor, valid: torch.Tensor, ego: torch.Tensor) -> torch.Tensor:
