@@ -12,7 +12,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from envs.history import vehicle_state
+from envs.history import VehicleHistory, vehicle_state
 
 __all__ = ["GRID_DT", "check_grid_timing", "record_scene", "vehicle_state"]
 
@@ -56,25 +56,19 @@ def record_scene(
     """
     check_grid_timing(env)
     base = env.unwrapped
-    order: dict[int, int] = {}
-    vehicles: list[Any] = []
-    rows: list[dict[int, np.ndarray]] = []
+    # The same recorder the wrapper uses, holding the whole recording; its ids are handed out in
+    # order of first sight, so id n is slot n.
+    history = VehicleHistory(steps=steps, dt=GRID_DT)
+    vehicles: dict[int, Any] = {}
     for step in range(steps):
         if step > 0:
             env.step(1 if action is None else action)
-        row = {}
-        for vehicle in base.road.vehicles:
-            key = id(vehicle)
-            if key not in order:
-                order[key] = len(vehicles)
-                vehicles.append(vehicle)
-            row[order[key]] = vehicle_state(vehicle)
-        rows.append(row)
-    states = np.zeros((steps, len(vehicles), 5))
-    valid = np.zeros((steps, len(vehicles)), dtype=bool)
-    for t, row in enumerate(rows):
-        for n, state in row.items():
-            states[t, n] = state
-            valid[t, n] = True
-    ego = order[id(base.vehicle)]
-    return states, valid, ego, vehicles
+        ids = history.record(step * GRID_DT, base.road.vehicles)
+        vehicles.update(zip(ids, base.road.vehicles, strict=True))
+    states, valid = history.grid(list(range(len(vehicles))))
+    return (
+        states,
+        valid,
+        history.vehicle_id(base.vehicle),
+        [vehicles[n] for n in range(len(vehicles))],
+    )
