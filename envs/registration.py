@@ -61,6 +61,9 @@ def _make_base(base_id: str, config: dict | None, render_mode: str | None) -> gy
     env = gym.make(base_id, render_mode=render_mode)
     settings = {"simulation_frequency": GRID_SIMULATION_FREQUENCY, **(config or {})}
     env.unwrapped.configure(settings)
+    # highway-env builds its spaces at construction and again at reset: build them for this
+    # config now, so the wrapper declares the right spaces and agents see the right action type.
+    env.unwrapped.define_spaces()
     return env
 
 

@@ -122,6 +122,31 @@ def _import_ngsim(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train_agent(args: argparse.Namespace) -> int:
+    from agents.rl import TrainAgentConfig, train_agent
+
+    fields = {
+        "algo": args.algo,
+        "obs": args.obs,
+        "predictor": args.predictor,
+        "total_timesteps": args.timesteps,
+        "n_envs": args.n_envs,
+        "seed": args.seed,
+        "duration": args.duration,
+        "vehicles_count": args.vehicles_count,
+        "vehicles_density": args.vehicles_density,
+        "eval_freq": args.eval_freq,
+        "eval_episodes": args.eval_episodes,
+        "device": args.device,
+    }
+    config = TrainAgentConfig(**{k: v for k, v in fields.items() if v is not None})
+    path = train_agent(
+        config, args.out, progress=not args.no_progress, vec_env=args.vec_env, resume=args.resume
+    )
+    print(f"trained {config.algo} on {config.obs}: {path}")
+    return 0
+
+
 def _render(args: argparse.Namespace) -> int:
     from envs.video import record_clip, write_clip
 
@@ -234,6 +259,37 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--resume", action="store_true", help="continue from OUT/state.pt")
     tr.add_argument("--no-progress", action="store_true")
     tr.set_defaults(handler=_train)
+
+    ta = commands.add_parser(
+        "train-agent",
+        help="train a Stable-Baselines3 agent at random traffic densities",
+        description=(
+            "PPO or DQN on scalenet_sim/highway-random-density-v0 (vehicles_count and "
+            "vehicles_density drawn per episode), observing highway-env's kinematics, the "
+            "SCALE-Net graph, or the graph with predicted trajectories. Writes model.zip, "
+            "best_model.zip (EvalCallback), config.json, Monitor logs, TensorBoard logs and "
+            "training_curve.png; checkpoint.zip at every evaluation for --resume."
+        ),
+    )
+    ta.add_argument("--algo", default="ppo", choices=["ppo", "dqn"])
+    ta.add_argument(
+        "--obs", default="graph+predictions", choices=["kinematics", "graph", "graph+predictions"]
+    )
+    ta.add_argument("--predictor", help="predictions in the observation (default scalenet)")
+    ta.add_argument("--timesteps", type=int, help="total environment steps (default 20000)")
+    ta.add_argument("--n-envs", type=int, help="parallel training envs (default 2)")
+    ta.add_argument("--vec-env", default="subproc", choices=["subproc", "dummy"])
+    ta.add_argument("--seed", type=int)
+    ta.add_argument("--duration", type=int, help="episode length [s] (default 30)")
+    ta.add_argument("--vehicles-count", type=_pair(int), help="LO,HI (default 10,30)")
+    ta.add_argument("--vehicles-density", type=_pair(float), help="LO,HI (default 0.5,2.5)")
+    ta.add_argument("--eval-freq", type=int, help="steps between evaluations (default 2000)")
+    ta.add_argument("--eval-episodes", type=int, help="episodes per evaluation (default 5)")
+    ta.add_argument("--device", help="cpu or cuda")
+    ta.add_argument("--out", required=True, help="output directory")
+    ta.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.zip")
+    ta.add_argument("--no-progress", action="store_true")
+    ta.set_defaults(handler=_train_agent)
 
     rd = commands.add_parser(
         "render", help="write a short clip of a registered env with the predictions drawn"

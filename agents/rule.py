@@ -1,0 +1,363 @@
+"""Rule-based agents: highway-env's own IDM/MOBIL driver, and a prediction-aware planner.
+
+Both read the simulator (``env.unwrapped``) and act through highway-env's ``DiscreteMetaAction``
+(``LANE_LEFT``, ``IDLE``, ``LANE_RIGHT``, ``FASTER``, ``SLOWER``). Neither touches the
+environment's random generator or its vehicles: the IDM driver evaluates a stand-in vehicle,
+the planner rolls copies of the ego forward on their own.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+from collections.abc import Iterator
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from agents.base import BaseAgent
+
+__all__ = ["IDMAgent", "PlannerConfig", "PredictivePlanner", "meta_actions"]
+
+_LENGTH = 5.0  # [m] highway-env vehicle length
+_WIDTH = 2.0  # [m] highway-env vehicle width
+
+
+def meta_actions(env: gym.Env) -> dict[str, int]:
+    """Label → index of the env's ``DiscreteMetaAction``; a clear error for other action types."""
+    from highway_env.envs.common.action import DiscreteMetaAction
+
+    action_type = getattr(env.unwrapped, "action_type", None)
+    if not isinstance(action_type, DiscreteMetaAction):
+        raise TypeError(
+            "rule-based agents drive through highway-env's DiscreteMetaAction; this env's action "
+            f"type is {type(action_type).__name__} (set config={{'action': {{'type': "
+            "'DiscreteMetaAction'}}}})"
+        )
+    return dict(action_type.actions_indexes)
+
+
+@contextlib.contextmanager
+def _frozen_rng(road: Any) -> Iterator[None]:
+    """Restore the road's generator afterwards: route choices in a look-ahead draw from it."""
+    state = road.np_random.bit_generator.state
+    try:
+        yield
+    finally:
+        road.np_random.bit_generator.state = state
+
+
+def _speed_action(
+    target_speeds: np.ndarray, speed: float, current_target: float, desired: float, idx: dict
+) -> int:
+    """FASTER / SLOWER / IDLE: the set-point move that brings the set-point closest to ``desired``.
+
+    ``MDPVehicle`` moves its set-point one step from the set-point nearest its *current speed*;
+    ``IDLE`` keeps the set-point it has (``current_target``).
+    """
+    nearest = int(np.argmin(np.abs(target_speeds - speed)))
+    top = target_speeds.size - 1
+    options = {
+        "IDLE": float(current_target),
+        "FASTER": float(target_speeds[min(nearest + 1, top)]),
+        "SLOWER": float(target_speeds[max(nearest - 1, 0)]),
+    }
+    best, best_error = "IDLE", np.inf  # IDLE first: it wins ties
+    for label, value in options.items():
+        error = abs(value - desired)
+        if label in idx and error < best_error:
+            best, best_error = label, error
+    return idx[best]
+
+
+class IDMAgent(BaseAgent):
+    """The ego drives like highway-env's traffic: IDM longitudinally, MOBIL for lane changes.
+
+    At each step an ``IDMVehicle`` stand-in is created at the ego's state and evaluated in the ego's
+    place on the road (the ego is swapped out of ``road.vehicles`` for the call, then back). Its
+    MOBIL decision becomes ``LANE_LEFT`` / ``LANE_RIGHT``; otherwise its IDM acceleration ``a`` sets
+    the desired speed ``v + a·T`` (T = one policy period), and the agent moves the cruise set-point
+    towards it (``FASTER`` / ``SLOWER`` / ``IDLE``). A commanded deceleration harder than
+    ``brake_threshold`` takes precedence over a lane change.
+
+    Args:
+        desired_speed: IDM's target speed [m/s]; None takes the top meta-action set-point.
+        brake_threshold: [m/s²] deceleration that pre-empts a lane change.
+    """
+
+    name = "idm"
+    predictor = None
+
+    def __init__(self, desired_speed: float | None = None, brake_threshold: float = 3.0) -> None:
+        super().__init__()
+        self.desired_speed = desired_speed
+        self.brake_threshold = float(brake_threshold)
+        self._index: dict[str, int] = {}
+
+    def attach(self, env: gym.Env) -> None:
+        """Check the env's action type."""
+        super().attach(env)
+        self._index = meta_actions(env)
+
+    def decide(self) -> tuple[str, float]:
+        """MOBIL's lane choice (``LEFT`` / ``RIGHT`` / ``KEEP``) and IDM's acceleration now."""
+        from highway_env.vehicle.behavior import IDMVehicle
+
+        base = self._base()
+        ego = base.vehicle
+        road = ego.road
+        stand_in = IDMVehicle.create_from(ego)
+        top = float(np.max(ego.target_speeds)) if hasattr(ego, "target_speeds") else 30.0
+        stand_in.target_speed = self.desired_speed if self.desired_speed is not None else top
+        stand_in.timer = IDMVehicle.LANE_CHANGE_DELAY + 1.0  # decide now, at every policy step
+        slot = next(i for i, v in enumerate(road.vehicles) if v is ego)
+        with _frozen_rng(road):
+            road.vehicles[slot] = stand_in
+            try:
+                stand_in.act()
+            finally:
+                road.vehicles[slot] = ego
+        acceleration = float(stand_in.action["acceleration"])
+        lane = "KEEP"
+        if ego.lane_index == ego.target_lane_index:  # not already changing lane
+            wanted = stand_in.target_lane_index
+            if wanted[:2] == ego.lane_index[:2] and wanted[2] != ego.lane_index[2]:
+                lane = "LEFT" if wanted[2] < ego.lane_index[2] else "RIGHT"
+        return lane, acceleration
+
+    def act(self, observation: Any, info: dict) -> int:
+        """The meta-action that expresses IDM/MOBIL's decision."""
+        base = self._base()
+        lane, acceleration = self.decide()
+        idx = self._index
+        if lane != "KEEP" and acceleration > -self.brake_threshold:
+            label = "LANE_LEFT" if lane == "LEFT" else "LANE_RIGHT"
+            if label in idx and idx[label] in base.action_type.get_available_actions():
+                return idx[label]
+        ego = base.vehicle
+        period = 1.0 / base.config["policy_frequency"]
+        desired = max(float(ego.speed) + acceleration * period, 0.0)
+        return _speed_action(
+            np.asarray(ego.target_speeds, float),
+            float(ego.speed),
+            float(ego.target_speed),
+            desired,
+            idx,
+        )
+
+
+@dataclasses.dataclass(frozen=True)
+class PlannerConfig:
+    """Scoring of :class:`PredictivePlanner` (units in brackets).
+
+    A candidate meta-action is rolled out for ``horizon`` seconds and sampled every ``resolution``
+    seconds, along with every other vehicle's predicted trajectory (linear between the 0.5 s
+    prediction points, starting from its position now). In the ego's own frame at each instant,
+    a vehicle *conflicts* when it is closer than ``length + longitudinal_margin`` along the ego's
+    heading and ``width + lateral_margin`` across it; both margins grow by ``margin_growth`` per
+    second of look-ahead, since predictions get less certain. An action is *safe* when no vehicle
+    conflicts within the horizon. Among safe actions the planner maximises
+
+        score = w_speed · mean speed / top set-point
+              − w_headway · mean over time of max over leaders of (1 − gap / (v · headway))₊²
+              − w_lane_change · [action changes lane]
+              + w_right_lane · final lane index / (lanes − 1)
+
+    where a leader is a vehicle ahead within ``lane_half_width`` across, and ``gap`` is
+    bumper to bumper. If no action is safe, it takes the one whose first conflict comes latest
+    (ties broken by score) — the time-to-collision criterion.
+    """
+
+    horizon: float = 4.0  # [s]
+    resolution: float = 0.1  # [s]
+    longitudinal_margin: float = 1.5  # [m]
+    lateral_margin: float = 0.4  # [m]
+    margin_growth: float = 0.25  # [m/s]
+    headway: float = 1.2  # [s]
+    lane_half_width: float = 2.0  # [m]
+    w_speed: float = 1.0
+    w_headway: float = 2.0
+    w_lane_change: float = 0.05
+    w_right_lane: float = 0.02
+
+    def __post_init__(self) -> None:
+        for field in dataclasses.fields(self):
+            value = getattr(self, field.name)
+            if not np.isfinite(value) or value < 0:
+                raise ValueError(f"PlannerConfig.{field.name} must be finite and >= 0; got {value}")
+        if self.horizon <= 0 or self.resolution <= 0 or self.headway <= 0:
+            raise ValueError("PlannerConfig.horizon, resolution and headway must be > 0")
+
+
+class PredictivePlanner(BaseAgent):
+    """Score every available meta-action against the predicted trajectories in the observation.
+
+    The ego is rolled forward with highway-env's own vehicle model (a fresh ``MDPVehicle`` at the
+    ego's state, given the meta-action and then held, frame by frame at the simulation frequency),
+    and scored by :class:`PlannerConfig`'s rule against ``observation["predictions"]`` — so
+    ``planner-cv``, ``planner-vlstm``, ``planner-scalenet`` and ``planner-oracle`` are this one
+    planner on envs wrapped with those predictors (``oracle``: the true futures, privileged — an
+    upper bound). Vehicles in a slot without a prediction are extrapolated at constant velocity.
+
+    Args:
+        predictor: the predictions to ask the wrapper for (``"cv"``, ``"scalenet"``, ``"oracle"``…).
+        config: scoring parameters.
+    """
+
+    name = "planner"
+
+    def __init__(self, predictor: str | None = "scalenet", config: PlannerConfig | None = None):
+        super().__init__()
+        self.predictor = predictor
+        self.name = f"planner-{predictor}" if predictor else "planner"
+        self.config = config or PlannerConfig()
+        self._index: dict[str, int] = {}
+        self.last_scores: dict[str, dict[str, float]] = {}
+
+    def attach(self, env: gym.Env) -> None:
+        """Check the env's action type."""
+        super().attach(env)
+        self._index = meta_actions(env)
+
+    # ------------------------------------------------------------------ roll-outs
+
+    def _times(self) -> np.ndarray:
+        steps = round(self.config.horizon / self.config.resolution)
+        return np.arange(steps + 1) * self.config.resolution
+
+    def rollout(self, label: str) -> np.ndarray:
+        """Ego pose ``[K+1, 4]`` (x, y [m] and heading [rad] in the ego frame now, speed [m/s]).
+
+        Sampled at :meth:`_times`, holding ``label`` from now on.
+        """
+        from highway_env.vehicle.controller import MDPVehicle
+
+        base = self._base()
+        ego = base.vehicle
+        road = ego.road
+        frequency = float(base.config["simulation_frequency"])
+        n_frames = int(np.ceil(self.config.horizon * frequency - 1e-9))
+        with _frozen_rng(road):
+            clone = MDPVehicle(
+                road,
+                np.array(ego.position, dtype=float),
+                heading=float(ego.heading),
+                speed=float(ego.speed),
+                target_lane_index=ego.target_lane_index,
+                target_speed=float(ego.target_speed),
+                target_speeds=np.asarray(
+                    getattr(ego, "target_speeds", MDPVehicle.DEFAULT_TARGET_SPEEDS)
+                ),
+                route=list(ego.route) if ego.route else None,
+            )
+            poses = np.zeros((n_frames + 1, 4))
+            poses[0] = [*clone.position, clone.heading, clone.speed]
+            clone.act(label)
+            for frame in range(1, n_frames + 1):
+                clone.act()
+                clone.step(1.0 / frequency)
+                poses[frame] = [*clone.position, clone.heading, clone.speed]
+        frame_times = np.arange(n_frames + 1) / frequency
+        times = self._times()
+        sampled = np.stack([np.interp(times, frame_times, poses[:, c]) for c in range(4)], -1)
+        # world → ego frame now
+        dx, dy = sampled[:, 0] - ego.position[0], sampled[:, 1] - ego.position[1]
+        cos, sin = np.cos(ego.heading), np.sin(ego.heading)
+        sampled[:, 0], sampled[:, 1] = cos * dx + sin * dy, -sin * dx + cos * dy
+        sampled[:, 2] = np.interp(times, frame_times, np.unwrap(poses[:, 2])) - ego.heading
+        return sampled
+
+    def others(self, observation: dict) -> np.ndarray:
+        """Other vehicles' positions ``[J, K+1, 2]`` (ego frame now) at :meth:`_times`."""
+        nodes = np.asarray(observation["nodes"], dtype=float)
+        present = np.asarray(observation["node_mask"], dtype=bool)[1:]
+        predicted = np.asarray(observation["prediction_mask"], dtype=bool)
+        predictions = np.asarray(observation["predictions"], dtype=float)
+        times = self._times()
+        future_steps = predictions.shape[1]
+        dt = self.config.horizon / future_steps
+        knots = np.arange(future_steps + 1) * dt
+        tracks = []
+        for slot in np.flatnonzero(present):
+            start = nodes[slot + 1, :2]
+            if predicted[slot]:
+                points = np.concatenate([start[None], predictions[slot]])
+                track = np.stack([np.interp(times, knots, points[:, c]) for c in range(2)], -1)
+            else:  # no prediction for this slot: constant velocity from its state now
+                track = start[None] + times[:, None] * nodes[slot + 1, None, 2:4]
+            tracks.append(track)
+        return np.asarray(tracks).reshape(len(tracks), times.size, 2)
+
+    # ------------------------------------------------------------------ scoring
+
+    def evaluate(self, label: str, ego: np.ndarray, others: np.ndarray) -> dict[str, float]:
+        """Safety and score of one rolled-out action (see :class:`PlannerConfig`)."""
+        c = self.config
+        base = self._base()
+        times = self._times()
+        top = float(np.max(getattr(base.vehicle, "target_speeds", [30.0])))
+        first_conflict = np.inf
+        headway_cost = 0.0
+        if others.shape[0]:
+            rel = others - ego[None, :, :2]  # [J, K, 2] ego frame now
+            cos, sin = np.cos(ego[:, 2]), np.sin(ego[:, 2])
+            along = cos[None] * rel[..., 0] + sin[None] * rel[..., 1]  # ego's own frame at t
+            across = -sin[None] * rel[..., 0] + cos[None] * rel[..., 1]
+            grow = c.margin_growth * times[None]
+            conflict = (np.abs(along) < _LENGTH + c.longitudinal_margin + grow) & (
+                np.abs(across) < _WIDTH + c.lateral_margin + grow
+            )
+            hits = np.flatnonzero(conflict.any(axis=0))
+            if hits.size:
+                first_conflict = float(times[hits[0]])
+            leaders = (along > 0) & (np.abs(across) < c.lane_half_width)
+            gap = along - _LENGTH
+            wanted = np.maximum(ego[None, :, 3], 1.0) * c.headway
+            shortfall = np.where(leaders, np.clip(1.0 - gap / wanted, 0.0, None), 0.0)
+            headway_cost = float(np.mean(np.max(shortfall, axis=0) ** 2))
+        lanes_count, lane_index = self._final_lane(label)
+        score = (
+            c.w_speed * float(np.mean(ego[:, 3])) / max(top, 1e-6)
+            - c.w_headway * headway_cost
+            - c.w_lane_change * float(label in ("LANE_LEFT", "LANE_RIGHT"))
+            + c.w_right_lane * (lane_index / (lanes_count - 1) if lanes_count > 1 else 0.0)
+        )
+        return {
+            "safe": float(first_conflict == np.inf),
+            "first_conflict": first_conflict,
+            "score": score,
+            "headway_cost": headway_cost,
+        }
+
+    def _final_lane(self, label: str) -> tuple[int, int]:
+        base = self._base()
+        ego = base.vehicle
+        _from, _to, index = ego.target_lane_index
+        try:
+            lanes = len(base.road.network.graph[_from][_to])
+        except (KeyError, TypeError):
+            return 1, 0
+        if label == "LANE_LEFT":
+            index = max(index - 1, 0)
+        elif label == "LANE_RIGHT":
+            index = min(index + 1, lanes - 1)
+        return lanes, int(index)
+
+    def act(self, observation: dict, info: dict) -> int:
+        """The best safe meta-action; if none is safe, the one whose first conflict is latest."""
+        base = self._base()
+        labels = {v: k for k, v in self._index.items()}
+        available = [labels[a] for a in base.action_type.get_available_actions() if a in labels]
+        others = self.others(observation)
+        scores = {label: self.evaluate(label, self.rollout(label), others) for label in available}
+        self.last_scores = scores
+        safe = [label for label in available if scores[label]["safe"]]
+        if safe:
+            best = max(safe, key=lambda label: scores[label]["score"])
+        else:
+            best = max(
+                available,
+                key=lambda label: (scores[label]["first_conflict"], scores[label]["score"]),
+            )
+        return self._index[best]
