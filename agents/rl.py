@@ -212,14 +212,16 @@ class TrainAgentConfig:
 TRAIN_ENV_ID = "scalenet_sim/highway-random-density-v0"
 
 
-def _make_env(kwargs: dict[str, Any], seed: int, monitor_file: str | None = None) -> gym.Env:
+def _make_env(
+    kwargs: dict[str, Any], seed: int, monitor_file: str | None = None, append: bool = False
+) -> gym.Env:
     """A training env (top-level, so ``SubprocVecEnv`` can pickle it under spawn)."""
     from stable_baselines3.common.monitor import Monitor
 
     import scalenet_sim  # noqa: F401  (registers the ids in a spawned worker)
 
     env = gym.make(TRAIN_ENV_ID, **kwargs)
-    env = Monitor(env, monitor_file)
+    env = Monitor(env, monitor_file, override_existing=not append)
     env.reset(seed=seed)
     env.action_space.seed(seed)
     return env
@@ -260,7 +262,7 @@ def _make_model(config: TrainAgentConfig, env: Any, tensorboard: str | None) -> 
     )
 
 
-def _checkpoint_callback(path: Path, every: int) -> Any:
+def _checkpoint_callback(path: Path, every: int, wall: Any) -> Any:
     from stable_baselines3.common.callbacks import BaseCallback
 
     class _Checkpoint(BaseCallback):
@@ -269,6 +271,7 @@ def _checkpoint_callback(path: Path, every: int) -> Any:
         def _on_step(self) -> bool:
             if self.n_calls % every == 0:
                 save_checkpoint(self.model, path)
+                (path.parent / "wall_s.txt").write_text(f"{wall():.1f}")
             return True
 
     return _Checkpoint()
@@ -297,7 +300,8 @@ def train_agent(
 
     ``out`` must not hold a finished model (nothing a user trained is overwritten). The model is
     checkpointed to ``out/checkpoint.zip`` at every evaluation; ``resume=True`` continues from it
-    up to ``config.total_timesteps`` (the config must be the one the run started with).
+    up to ``config.total_timesteps`` (the config must be the one the run started with, except
+    that ``total_timesteps`` may grow).
 
     Returns:
         The path of the final ``model.zip``.
@@ -316,18 +320,28 @@ def train_agent(
             "--out directory"
         )
     if resume and started_config.exists():
+        # the same run, except that it may be asked to go on for longer
         previous = json.loads(started_config.read_text())
-        if previous != json.loads(json.dumps(dataclasses.asdict(config))):
+        requested = json.loads(json.dumps(dataclasses.asdict(config)))
+        changed = {
+            k: (previous.get(k), v)
+            for k, v in requested.items()
+            if k != "total_timesteps" and previous.get(k) != v
+        }
+        if changed:
             raise ValueError(
-                f"--resume with a different config than {started_config} records: "
-                f"{previous} != {dataclasses.asdict(config)}"
+                f"--resume with a different config than {started_config} records "
+                f"(field: (recorded, requested)): {changed}; only --timesteps may change"
             )
     out.mkdir(parents=True, exist_ok=True)
     started_config.write_text(json.dumps(dataclasses.asdict(config), indent=2) + "\n")
     (out / "monitor").mkdir(exist_ok=True)
     kwargs = config.env_kwargs()
+    append = resume and checkpoint.exists()  # a resumed run appends to its Monitor logs
     factories = [
-        functools.partial(_make_env, kwargs, config.seed + i, str(out / "monitor" / f"env{i}"))
+        functools.partial(
+            _make_env, kwargs, config.seed + i, str(out / "monitor" / f"env{i}"), append
+        )
         for i in range(config.n_envs)
     ]
     eval_factory = [functools.partial(_make_env, kwargs, 10_000 + config.seed)]
@@ -364,8 +378,12 @@ def train_agent(
         evaluate.evaluations_length = [list(r) for r in data["ep_lengths"]]
         evaluate.best_mean_reward = float(np.max(data["results"].mean(axis=1)))
     every = max(config.eval_freq // config.n_envs, 1)
-    callback = CallbackList([evaluate, _checkpoint_callback(checkpoint, every)])
     started = time.perf_counter()
+
+    def wall() -> float:
+        return previous_wall + time.perf_counter() - started
+
+    callback = CallbackList([evaluate, _checkpoint_callback(checkpoint, every, wall)])
     remaining = max(config.total_timesteps - int(model.num_timesteps), 0)
     try:
         if remaining:
@@ -378,14 +396,13 @@ def train_agent(
     finally:
         env.close()
         eval_env.close()
-        (out / "wall_s.txt").write_text(f"{previous_wall + time.perf_counter() - started:.1f}")
-    wall = previous_wall + time.perf_counter() - started
+        (out / "wall_s.txt").write_text(f"{wall():.1f}")
     model.save(out / "model.zip")
     recipe = {
         "config": dataclasses.asdict(config),
         "env_id": TRAIN_ENV_ID,
         "env_kwargs": kwargs,
-        "wall_s": round(wall, 1),
+        "wall_s": round(wall(), 1),
         "timesteps": int(model.num_timesteps),
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cpus",
         "versions": _versions(),
@@ -393,6 +410,47 @@ def train_agent(
     (out / "config.json").write_text(json.dumps(recipe, indent=2) + "\n")
     plot_training_curve(out)
     return out / "model.zip"
+
+
+def finalize_agent(out: str | os.PathLike) -> Path:
+    """Turn an interrupted run's ``checkpoint.zip`` into a finished ``model.zip`` + recipe.
+
+    For a run stopped on purpose before ``total_timesteps`` (a session ran out): the recipe
+    records the timesteps actually reached next to the ones asked for.
+    """
+    out = Path(out)
+    checkpoint = out / "checkpoint.zip"
+    if (out / "model.zip").exists():
+        raise FileExistsError(f"{out / 'model.zip'} exists: the run is finished already")
+    if not checkpoint.exists():
+        raise FileNotFoundError(f"{checkpoint} does not exist: nothing to finalize")
+    config = TrainAgentConfig(**json.loads((out / "train_config.json").read_text()))
+    model = _algo_class(config.algo).load(checkpoint, device="cpu")
+    model.save(out / "model.zip")
+    wall_file = out / "wall_s.txt"
+    recipe = {
+        "config": dataclasses.asdict(config),
+        "env_id": TRAIN_ENV_ID,
+        "env_kwargs": config.env_kwargs(),
+        "wall_s": float(wall_file.read_text()) if wall_file.exists() else _monitor_wall(out),
+        "timesteps": int(model.num_timesteps),
+        "stopped_early": True,
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cpus",
+        "versions": _versions(),
+    }
+    (out / "config.json").write_text(json.dumps(recipe, indent=2) + "\n")
+    plot_training_curve(out)
+    return out / "model.zip"
+
+
+def _monitor_wall(out: Path) -> float | None:
+    """Seconds from the start of training to the last finished episode (Monitor's ``t``)."""
+    times = []
+    for path in (out / "monitor").glob("*.monitor.csv"):
+        lines = path.read_text().splitlines()[2:]
+        if lines:
+            times.append(float(lines[-1].split(",")[2]))
+    return max(times) if times else None
 
 
 def _versions() -> dict[str, str]:

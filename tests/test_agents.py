@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import json
 
 import gymnasium as gym
 import numpy as np
@@ -335,25 +336,39 @@ def test_sb3_trains_saves_and_reloads_to_identical_actions(algo, obs, tmp_path) 
 
 @pytest.mark.slow
 def test_sb3_training_resumes_from_its_checkpoint(tmp_path) -> None:
-    from agents.rl import TrainAgentConfig, train_agent
+    from agents.rl import TrainAgentConfig, finalize_agent, train_agent, training_curve
 
     config = TrainAgentConfig(
-        algo="ppo",
+        algo="dqn",
         obs="kinematics",
-        total_timesteps=256,
+        total_timesteps=96,
         n_envs=1,
         duration=4,
         vehicles_count=(5, 10),
-        eval_freq=128,
+        eval_freq=48,
         eval_episodes=1,
     )
-    short = TrainAgentConfig(**{**config.__dict__, "total_timesteps": 128})
-    train_agent(short, tmp_path / "a", progress=False, vec_env="dummy")
-    (tmp_path / "a" / "model.zip").unlink()  # an interrupted run leaves only its checkpoint
+    train_agent(config, tmp_path / "a", progress=False, vec_env="dummy")
+    (tmp_path / "a" / "model.zip").unlink()  # as if the run had been stopped after 96 steps
+    longer = TrainAgentConfig(**{**config.__dict__, "total_timesteps": 192})
     with pytest.raises(FileExistsError, match="--resume"):
-        train_agent(config, tmp_path / "a", progress=False, vec_env="dummy")
-    with pytest.raises(ValueError, match="different config"):
-        train_agent(config, tmp_path / "a", progress=False, vec_env="dummy", resume=True)
+        train_agent(longer, tmp_path / "a", progress=False, vec_env="dummy")
+    other = TrainAgentConfig(**{**config.__dict__, "gamma": 0.9})
+    with pytest.raises(ValueError, match="gamma"):
+        train_agent(other, tmp_path / "a", progress=False, vec_env="dummy", resume=True)
+    train_agent(longer, tmp_path / "a", progress=False, vec_env="dummy", resume=True)
+    recipe = json.loads((tmp_path / "a" / "config.json").read_text())
+    assert recipe["timesteps"] == 192  # went on from 96, not from zero
+    curve = training_curve(tmp_path / "a")
+    assert list(curve["eval_steps"]) == [48, 96, 144, 192]  # earlier evaluations kept
+    # a run stopped early is finalised from its checkpoint
+    train_agent(config, tmp_path / "b", progress=False, vec_env="dummy")
+    (tmp_path / "b" / "model.zip").unlink()
+    finalize_agent(tmp_path / "b")
+    recipe = json.loads((tmp_path / "b" / "config.json").read_text())
+    assert recipe["stopped_early"] and recipe["timesteps"] == 96
+    with pytest.raises(FileExistsError, match="finished already"):
+        finalize_agent(tmp_path / "b")
 
 
 def test_shipped_agents_load_and_act() -> None:
