@@ -174,6 +174,11 @@ class ConstantVelocityPredictor(Predictor):
         return future * scene.target[..., None, None]
 
 
+#: Default floor of :class:`NeuralPredictor`'s ``min_history`` [history steps of 0.5 s]; chosen
+#: from ``benchmarks/results/short_history.json``.
+DEFAULT_MIN_HISTORY = 6
+
+
 class NeuralPredictor(Predictor):
     """A learned :class:`TrajectoryModel` behind the predictor API.
 
@@ -184,6 +189,12 @@ class NeuralPredictor(Predictor):
         radius: sensing radius [m].
         precision: ``"fp32"``, or ``"int8"`` — the LSTMs and linear layers dynamically quantised
             to int8 weights (CPU only; ``benchmarks/precision.py`` measures speed and accuracy).
+        min_history: vehicles observed for fewer history steps than this are predicted at
+            constant velocity instead. The learned models were trained on windows whose targets
+            almost always have all 8 steps; with 5 steps or fewer (every vehicle in the first
+            2 s of an episode) the shipped ones are worse than constant velocity — 3.6× at one
+            step, measured by ``benchmarks/short_history.py``, which sets the default (6).
+            1 disables the floor.
     """
 
     def __init__(
@@ -193,8 +204,12 @@ class NeuralPredictor(Predictor):
         device: str | torch.device = "cpu",
         radius: float = 50.0,
         precision: str = "fp32",
+        min_history: int = DEFAULT_MIN_HISTORY,
     ) -> None:
         super().__init__(radius)
+        if isinstance(min_history, bool) or not isinstance(min_history, int) or min_history < 1:
+            raise ValueError(f"min_history must be an integer >= 1; got {min_history!r}")
+        self.min_history = min_history
         if precision not in ("fp32", "int8"):
             raise ValueError(f"precision must be 'fp32' or 'int8'; got {precision!r}")
         self.device = torch.device(device)
@@ -211,8 +226,17 @@ class NeuralPredictor(Predictor):
         self.dt = model.config.dt
 
     def predict_tensors(self, scene: SceneTensors) -> torch.Tensor:
-        """Run the network on the scene."""
-        return self.model(scene.to(self.device))
+        """Run the network on the scene (constant velocity below ``min_history`` steps)."""
+        scene = scene.to(self.device)
+        future = self.model(scene)
+        if self.min_history > 1:
+            # steps seen, counted back from the last one (a vehicle's history is contiguous)
+            seen = torch.cumprod(scene.valid.flip(1).to(torch.int64), dim=1).sum(1)  # [B, N]
+            short = (seen < self.min_history) & scene.target
+            if bool(short.any()):
+                fallback = constant_velocity(scene.states_last[:, -1], self.future_steps, self.dt)
+                future = torch.where(short[..., None, None], fallback.to(future.dtype), future)
+        return future
 
 
 def quantize_int8(model: TrajectoryModel) -> TrajectoryModel:
@@ -256,11 +280,11 @@ def _learned_factory(model_type: str) -> PredictorFactory:
         device: str | torch.device = "cpu",
         radius: float = 50.0,
         precision: str = "fp32",
+        min_history: int = DEFAULT_MIN_HISTORY,
     ) -> Predictor:
+        options = {"radius": radius, "precision": precision, "min_history": min_history}
         if not pretrained:
-            return NeuralPredictor(
-                build_model(model_type), device=device, radius=radius, precision=precision
-            )
+            return NeuralPredictor(build_model(model_type), device=device, **options)
         path = SHIPPED_CHECKPOINTS / model_type
         if not (path / "config.json").is_file():
             raise FileNotFoundError(
@@ -269,7 +293,7 @@ def _learned_factory(model_type: str) -> PredictorFactory:
                 "or the path of a checkpoint directory you trained"
             )
         model, info = load_checkpoint(path, device)
-        return NeuralPredictor(model, info, device=device, radius=radius, precision=precision)
+        return NeuralPredictor(model, info, device=device, **options)
 
     return factory
 
@@ -325,7 +349,7 @@ def load_predictor(
         return factory(**arguments)
     path = Path(name_or_path)
     if path.exists():
-        unknown = sorted(set(kwargs) - {"precision"})
+        unknown = sorted(set(kwargs) - {"precision", "min_history"})
         if unknown:
             raise ValueError(f"a checkpoint predictor does not take the argument(s) {unknown}")
         model, info = load_checkpoint(path, device)

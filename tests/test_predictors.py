@@ -344,3 +344,26 @@ def test_shipped_checkpoints_load_and_predict_finite_values(name, rng) -> None:
     cv = load_predictor("cv").predict(states, valid)
     gap = np.linalg.norm(prediction.future[prediction.valid, 1] - cv.future[cv.valid, 1], axis=-1)
     assert np.median(gap) < 3.0
+
+
+def test_min_history_falls_back_to_constant_velocity_for_short_histories() -> None:
+    t, n = 8, 5
+    states = np.zeros((t, n, 5))
+    for i in range(n):
+        v = 20.0 + 0.7 * i  # all stay within the 50 m radius of the ego (vehicle 0)
+        states[:, i, 0] = 8.0 * i + v * 0.5 * np.arange(t)
+        states[:, i, 1] = 4.0 * (i % 3)
+        states[:, i, 2] = v
+    valid = np.ones((t, n), bool)
+    valid[:5, 2] = False  # vehicle 2 seen for its last 3 steps
+    valid[:1, 3] = False  # vehicle 3 for 7
+    cv_prediction = load_predictor("cv").predict(states, valid, ego=0)
+    assert cv_prediction.valid[1:].all()
+    cv = cv_prediction.future
+    floor = load_predictor("scalenet", min_history=6).predict(states, valid, ego=0)
+    raw = load_predictor("scalenet", min_history=1).predict(states, valid, ego=0)
+    np.testing.assert_allclose(floor.future[2], cv[2], atol=1e-5)  # short: constant velocity
+    np.testing.assert_allclose(floor.future[[1, 3, 4]], raw.future[[1, 3, 4]], atol=1e-5)
+    assert not np.allclose(raw.future[2], cv[2], atol=1e-3)  # the network alone differs
+    with pytest.raises(ValueError, match="min_history"):
+        load_predictor("scalenet", min_history=0)
