@@ -101,6 +101,14 @@ def make_random_density_env(
     return ScaleNetObservation(env, predictor=predictor, max_vehicles=max_vehicles, radius=radius)
 
 
+#: highway-env's merge scenarios never truncate (``_is_truncated`` is False): an ego that stops
+#: before the merge would drive forever. Their ``scalenet_sim`` ids get a time limit of this many
+#: policy steps (60 s at highway-env's 1 Hz policy; ``gym.make(..., max_episode_steps=N)`` changes
+#: it).
+UNTRUNCATED_MAX_STEPS = 60
+_UNTRUNCATED = ("merge-v0", "merge-v1", "merge-generic-v0", "merge-generic-v1")
+
+
 def register_envs() -> None:
     """Register every ``scalenet_sim/...`` id (idempotent)."""
     for base_id in SCENARIO_IDS:
@@ -110,6 +118,7 @@ def register_envs() -> None:
                 env_id,
                 entry_point="envs.registration:make_scalenet_env",
                 kwargs={"base_id": base_id},
+                max_episode_steps=UNTRUNCATED_MAX_STEPS if base_id in _UNTRUNCATED else None,
             )
     random_id = f"{NAMESPACE}/highway-random-density-v0"
     if random_id not in gym.registry:

@@ -388,3 +388,15 @@ def test_default_predictor_is_the_shipped_scalenet() -> None:
         obs, *_, info = env.step(1)
     assert obs["prediction_mask"].any() and np.isfinite(obs["predictions"]).all()
     assert float(info["prediction_ms"]) > 0
+
+
+def test_merge_ids_get_the_time_limit_highway_env_lacks() -> None:
+    from envs.registration import UNTRUNCATED_MAX_STEPS
+
+    assert gym.spec("scalenet_sim/merge-v1").max_episode_steps == UNTRUNCATED_MAX_STEPS
+    assert gym.spec("scalenet_sim/highway-v0").max_episode_steps is None  # has its duration
+    env = gym.make("scalenet_sim/merge-v1", predictor="cv", max_episode_steps=2)
+    env.reset(seed=0)
+    slower = env.unwrapped.action_type.actions_indexes["SLOWER"]
+    assert env.step(slower)[3] is False
+    assert env.step(slower)[3] is True  # truncated by the limit, not by highway-env
