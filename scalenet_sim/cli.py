@@ -156,6 +156,94 @@ def _render(args: argparse.Namespace) -> int:
     return 0
 
 
+def _sweep(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from scalenet_sim.evaluation import SweepConfig, run_sweep, summary_table
+    from scalenet_sim.evaluation.config import normalize_env_id
+
+    if args.quick and args.config:
+        raise ValueError("give a CONFIG file or --quick, not both")
+    shipped = Path(__file__).resolve().parents[1] / "sweeps"
+    if args.quick:
+        path = shipped / "quick.toml"
+        if not path.is_file():
+            raise FileNotFoundError(
+                f"--quick runs {path}, which ships with the source checkout of scalenet-sim"
+            )
+        config = SweepConfig.from_toml(path)
+    elif args.config:
+        config = SweepConfig.from_toml(args.config)
+    else:
+        config = SweepConfig(name="cli")
+    changes: dict = {}
+    if args.env:
+        ids = [normalize_env_id(e) for e in args.env.split(",") if e.strip()]
+        changes["envs"] = {e: config.envs.get(e, {}) for e in ids}
+    if args.agents:
+        changes["agents"] = tuple(a for a in args.agents.split(",") if a.strip())
+    if args.densities is not None:
+        try:
+            changes["densities"] = tuple(float(d) for d in args.densities.split(",") if d.strip())
+        except ValueError:
+            raise ValueError(
+                "--densities takes comma-separated vehicles_density numbers; "
+                f"got {args.densities!r}"
+            ) from None
+    for name in ("episodes", "seed"):
+        if getattr(args, name) is not None:
+            changes[name] = getattr(args, name)
+    if args.video is not None:
+        changes["videos"] = tuple(int(v) for v in args.video.split(",") if v.strip())
+    if changes:
+        config = config.replace(**changes)
+    out = Path(args.out or Path("runs") / "sweeps" / f"{config.name}-{config.config_hash[:8]}")
+    print(f"sweep {config.name} (config {config.config_hash}) -> {out}", flush=True)
+    try:
+        results = run_sweep(
+            config,
+            out=out,
+            workers=args.workers,
+            backend=args.backend,
+            address=args.address,
+            progress=not args.no_progress,
+            retry_failed=args.retry_failed,
+        )
+    except RuntimeError as error:
+        print(f"scalenet-sim sweep: error: {error}", file=sys.stderr)
+        return 1
+    print(summary_table(results.summary))
+    total = len(results.episodes)
+    print(
+        f"{results.ran} episodes run in {results.wall_s:.0f} s, {total} in the sweep, "
+        f"{results.failed} failed"
+    )
+    print(f"results: {out}/report.md (tables, plots), {out}/episodes.csv, {out}/summary.csv")
+    if results.failed:
+        print(
+            f"scalenet-sim sweep: {results.failed} episode(s) failed; their tracebacks are in the "
+            f"error column of {out}/episodes.csv (rerun with --retry-failed to run them again)",
+            file=sys.stderr,
+        )
+        return 1
+    return 0
+
+
+def _report(args: argparse.Namespace) -> int:
+    from scalenet_sim.evaluation import summary_table, write_report
+    from scalenet_sim.evaluation.report import read_summary
+
+    written = write_report(args.dir)
+    summary = read_summary(written["summary.csv"])
+    # ``failed`` is repeated on every metric row of a group: count each group once.
+    failed = sum({(r["env"], r["agent"], r["density"]): r["failed"] for r in summary}.values())
+    print(summary_table(summary))
+    print(f"wrote {', '.join(str(p) for p in written.values())}")
+    if failed:
+        print(f"scalenet-sim report: {failed} episode(s) failed", file=sys.stderr)
+    return 1 if failed else 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every sub-command."""
     from scalenet_sim import __version__
@@ -323,6 +411,43 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--out", required=True, help="JSON report to write")
     ev.add_argument("--plot", help="PNG of RMSE at 4 s against vehicles in the scene")
     ev.set_defaults(handler=_evaluate_predictors)
+
+    sw = commands.add_parser(
+        "sweep",
+        help="closed-loop density sweep: agents x envs x densities x episodes, with CIs and plots",
+        description=(
+            "Runs every agent on every env at every vehicles_density for the given episodes "
+            "(every agent meets the same seeds), scores safety, efficiency, comfort, traffic and "
+            "the predictions the agent was given, and writes episodes.csv, summary.csv, "
+            "report.md and plots to --out. Resumable: rerun the same command to finish a sweep. "
+            "Flags override the CONFIG file's settings."
+        ),
+    )
+    sw.add_argument("config", nargs="?", help="sweep TOML file (see sweeps/)")
+    sw.add_argument(
+        "--quick", action="store_true", help="the shipped sweeps/quick.toml (≤ 10 min, 2 cores)"
+    )
+    sw.add_argument("--env", help="comma-separated env ids, with or without scalenet_sim/")
+    sw.add_argument("--agents", help="comma-separated agent names (agents.agent_names())")
+    sw.add_argument("--densities", help="comma-separated vehicles_density values ('' for none)")
+    sw.add_argument("--episodes", type=int, help="episodes per (env, agent, density)")
+    sw.add_argument("--seed", type=int, help="sweep seed (episode seeds derive from it)")
+    sw.add_argument("--video", help="comma-separated episode indices to record as GIFs")
+    sw.add_argument("--workers", type=int, default=1, help="parallel episodes (default 1)")
+    sw.add_argument("--backend", default="local", choices=["local", "ray"])
+    sw.add_argument("--address", help="Ray cluster address (default: a local Ray instance)")
+    sw.add_argument(
+        "--out", help="output folder (default runs/sweeps/NAME-HASH; never overwritten)"
+    )
+    sw.add_argument("--retry-failed", action="store_true", help="run failed episodes again")
+    sw.add_argument("--no-progress", action="store_true", help="no progress bar")
+    sw.set_defaults(handler=_sweep)
+
+    rp = commands.add_parser(
+        "report", help="rebuild summary.csv, report.md and the plots of a sweep folder"
+    )
+    rp.add_argument("dir", help="a sweep's --out folder")
+    rp.set_defaults(handler=_report)
     return parser
 
 

@@ -1,0 +1,420 @@
+"""What a sweep is: :class:`SweepConfig`, its TOML form, its hash, and the episode tasks it makes.
+
+A sweep runs every agent on every env at every density for ``episodes`` episodes. Each episode
+is an independent :class:`EpisodeTask` whose seed depends only on ``(seed, env, density,
+episode)`` — never on the agent — so every agent meets the same traffic (a paired comparison),
+and a task's result depends on nothing but the task.
+
+The density axis is highway-env's ``vehicles_density`` (the spacing of the vehicles placed at
+reset). To keep the stretch of road that traffic covers the same at every density,
+``vehicles_count`` is scaled with it: the env config's ``vehicles_count`` (or the env's default)
+is the count at the env config's ``vehicles_density`` (or the env's default, 1 for highway-v0),
+and a density ``d`` gets ``round(count · d / reference_density)`` vehicles. Only scenarios whose
+default config has ``vehicles_density`` (highway-v0, highway-fast-v0, exit-v0/v1) accept a density
+axis; merge, roundabout, intersection and the others place a fixed set of vehicles, so a sweep
+over them must leave ``densities`` empty (the rows still record the measured density).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import hashlib
+import importlib
+import json
+import math
+import os
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+__all__ = [
+    "NAMESPACE",
+    "EpisodeTask",
+    "MetricParams",
+    "SweepConfig",
+    "density_key",
+    "episode_seed",
+    "normalize_env_id",
+]
+
+NAMESPACE = "scalenet_sim"
+
+
+def _toml_loads(text: str) -> dict[str, Any]:
+    if sys.version_info >= (3, 11):
+        import tomllib
+    else:  # pragma: no cover - Python 3.10
+        import tomli as tomllib
+    return tomllib.loads(text)
+
+
+def normalize_env_id(env_id: str) -> str:
+    """The short id (``highway-v0``) of a ``scalenet_sim`` env given with or without the prefix.
+
+    Raises:
+        ValueError: no ``scalenet_sim/<id>`` is registered (the message lists those that are).
+    """
+    import gymnasium as gym
+
+    import scalenet_sim  # noqa: F401  (registers the ids)
+
+    if not isinstance(env_id, str) or not env_id.strip():
+        raise ValueError(f"env ids are non-empty strings; got {env_id!r}")
+    short = env_id.strip()
+    if short.startswith(f"{NAMESPACE}:"):
+        short = short.split(":", 1)[1]
+    if short.startswith(f"{NAMESPACE}/"):
+        short = short[len(NAMESPACE) + 1 :]
+    if f"{NAMESPACE}/{short}" not in gym.registry:
+        known = sorted(k[len(NAMESPACE) + 1 :] for k in gym.registry if k.startswith(NAMESPACE))
+        raise ValueError(
+            f"no env {env_id!r}: the evaluator runs the registered {NAMESPACE}/<id> envs, "
+            f"one of {', '.join(known)}"
+        )
+    return short
+
+
+def env_defaults(short_id: str) -> dict[str, Any] | None:
+    """highway-env's default config of the scenario behind ``scalenet_sim/<short_id>``.
+
+    None for an id that is not a plain highway-env scenario (the random-density env). No env is
+    built: the class's ``default_config()`` is read.
+    """
+    import gymnasium as gym
+
+    spec = gym.spec(f"{NAMESPACE}/{short_id}")
+    base_id = (spec.kwargs or {}).get("base_id")
+    if base_id is None:
+        return None
+    import highway_env  # noqa: F401  (registers the base ids)
+
+    entry = gym.spec(base_id).entry_point
+    if not isinstance(entry, str):
+        return None
+    module, _, attr = entry.partition(":")
+    cls = getattr(importlib.import_module(module), attr)
+    return cls.default_config()
+
+
+def density_key(density: float | None) -> str:
+    """The text form of a density in rows, keys and seeds: ``""`` for none, else ``repr``."""
+    return "" if density is None else repr(float(density))
+
+
+def episode_seed(seed: int, env: str, density: float | None, episode: int) -> int:
+    """The reset seed of one episode: a hash of (sweep seed, env, density, episode index).
+
+    The agent is not part of it, so every agent meets the same seeds (paired comparison); the
+    worker count and the backend are not either.
+    """
+    text = f"{int(seed)}|{env}|{density_key(density)}|{int(episode)}"
+    return int(hashlib.sha256(text.encode()).hexdigest()[:8], 16)
+
+
+@dataclass(frozen=True)
+class MetricParams:
+    """Thresholds of the metrics that have one (part of the sweep config and its hash)."""
+
+    ttc_threshold: float = 3.0
+    """[s] ``ttc_below_frac`` counts frames with a time-to-collision below this."""
+    hard_brake: float = -4.0
+    """[m/s²] ``hard_brakes`` counts decelerations below this."""
+    time_cap: float = 10.0
+    """[s] TTC and time headway above this (or undefined: no closing leader) count as this."""
+
+
+@dataclass(frozen=True)
+class EpisodeTask:
+    """One episode: everything a worker needs, as plain picklable values."""
+
+    env: str
+    """Short env id (``highway-v0``)."""
+    agent: str
+    """Registered agent name, or a ``module:attr`` factory."""
+    density: float | None
+    """Requested ``vehicles_density`` (None: the env's own traffic)."""
+    episode: int
+    """Episode index within the cell."""
+    seed: int
+    """Reset seed (:func:`episode_seed`)."""
+    config: dict[str, Any]
+    """The cell's highway-env config; the agent's ``env_config`` goes under it."""
+    max_vehicles: int = 16
+    """Slots of the observation wrapper."""
+    radius: float = 50.0
+    """Sensing radius [m] of the wrapper."""
+    config_hash: str = ""
+    """Hash of the sweep config, recorded in the row."""
+    video: bool = False
+    """Record a GIF of this episode with the predictions drawn."""
+
+    @property
+    def key(self) -> tuple[str, str, str, int]:
+        """``(env, agent, density_key, episode)``: what identifies the episode in a sweep."""
+        return (self.env, self.agent, density_key(self.density), self.episode)
+
+
+_FIELD_DOCS = {
+    "name": "label of the sweep (not part of its hash)",
+    "envs": "table of env id -> highway-env config of every cell of that env",
+    "agents": "agent names (agents.agent_names()) or module:attr factories",
+    "densities": "vehicles_density values; empty: each env's own traffic",
+    "episodes": "episodes per (env, agent, density)",
+    "seed": "sweep seed; episode seeds derive from it",
+    "max_vehicles": "wrapper slots M",
+    "radius": "wrapper sensing radius [m]",
+    "ttc_threshold": "[s] threshold of ttc_below_frac",
+    "hard_brake": "[m/s^2] threshold of hard_brakes",
+    "time_cap": "[s] cap of TTC and time headway",
+    "videos": "episode indices recorded as GIFs in every cell",
+}
+
+
+@dataclass(frozen=True)
+class SweepConfig:
+    """A density sweep: envs × agents × densities × episodes.
+
+    Example (TOML, as shipped in ``sweeps/``)::
+
+        name = "quick"
+        agents = ["idm", "planner-cv"]
+        densities = [0.5, 1.0, 1.5]
+        episodes = 3
+
+        [envs."highway-v0"]
+        vehicles_count = 15
+        duration = 20
+    """
+
+    envs: dict[str, dict[str, Any]] = field(default_factory=lambda: {"highway-v0": {}})
+    """Env id (with or without ``scalenet_sim/``) → the highway-env config of its cells."""
+    agents: tuple[str, ...] = ("idm",)
+    """Agent names (``agents.agent_names()``) or ``module:attr`` factories, in report order."""
+    densities: tuple[float, ...] = ()
+    """``vehicles_density`` values (``vehicles_count`` scaled with them); empty: no density axis."""
+    episodes: int = 3
+    """Episodes per (env, agent, density)."""
+    seed: int = 0
+    """Sweep seed: every episode seed derives from it (:func:`episode_seed`)."""
+    max_vehicles: int = 16
+    """Non-ego slots M of the observation wrapper."""
+    radius: float = 50.0
+    """Sensing radius of the wrapper [m]."""
+    ttc_threshold: float = 3.0
+    """[s] threshold of ``ttc_below_frac``."""
+    hard_brake: float = -4.0
+    """[m/s²] threshold of ``hard_brakes``."""
+    time_cap: float = 10.0
+    """[s] cap of TTC and time headway (also their value when undefined)."""
+    videos: tuple[int, ...] = ()
+    """Episode indices recorded as GIFs (predictions drawn) in every cell."""
+    name: str = "sweep"
+    """A label for the sweep (output folder names, report title); not part of the hash."""
+
+    def __post_init__(self) -> None:
+        problems: list[str] = []
+        envs = self.envs
+        if isinstance(envs, str | list | tuple):
+            envs = {e: {} for e in ([envs] if isinstance(envs, str) else envs)}
+        if not isinstance(envs, dict) or not envs:
+            problems.append(f"envs must name at least one env; got {self.envs!r}")
+            envs = {}
+        normalized: dict[str, dict[str, Any]] = {}
+        for env_id, config in envs.items():
+            try:
+                short = normalize_env_id(env_id)
+            except ValueError as error:
+                problems.append(str(error))
+                continue
+            if config is None:
+                config = {}
+            if not isinstance(config, dict):
+                problems.append(f"envs.{env_id} must be a table of highway-env settings")
+                continue
+            if short in normalized:
+                problems.append(f"env {short!r} is listed twice")
+            normalized[short] = copy.deepcopy(dict(config))
+        object.__setattr__(self, "envs", normalized)
+
+        agent_list = (self.agents,) if isinstance(self.agents, str) else tuple(self.agents)
+        object.__setattr__(self, "agents", tuple(str(a).strip() for a in agent_list))
+        if not self.agents or any(not a for a in self.agents):
+            problems.append(f"agents must be non-empty names; got {list(self.agents)!r}")
+        if len(set(self.agents)) != len(self.agents):
+            problems.append(f"agents are listed twice: {list(self.agents)!r}")
+
+        try:
+            densities = tuple(float(d) for d in self.densities)
+        except (TypeError, ValueError):
+            problems.append(f"densities must be numbers; got {self.densities!r}")
+            densities = ()
+        object.__setattr__(self, "densities", densities)
+        if any(not math.isfinite(d) or d <= 0 for d in densities):
+            problems.append(f"densities must be positive vehicles_density values; got {densities}")
+        if len(set(densities)) != len(densities):
+            problems.append(f"densities are listed twice: {list(densities)}")
+
+        for name in ("episodes", "seed", "max_vehicles"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int):
+                problems.append(f"{name} must be an integer; got {value!r}")
+        if isinstance(self.episodes, int) and self.episodes < 1:
+            problems.append(f"episodes must be at least 1; got {self.episodes}")
+        if isinstance(self.max_vehicles, int) and self.max_vehicles < 1:
+            problems.append(f"max_vehicles must be at least 1; got {self.max_vehicles}")
+        for name in ("radius", "ttc_threshold", "time_cap"):
+            value = getattr(self, name)
+            if not isinstance(value, int | float) or isinstance(value, bool) or value <= 0:
+                problems.append(f"{name} must be a positive number; got {value!r}")
+            else:
+                object.__setattr__(self, name, float(value))
+        if not isinstance(self.hard_brake, int | float) or self.hard_brake >= 0:
+            problems.append(
+                f"hard_brake must be a negative acceleration [m/s²]; got {self.hard_brake!r}"
+            )
+        else:
+            object.__setattr__(self, "hard_brake", float(self.hard_brake))
+        videos = tuple(self.videos)
+        if any(isinstance(v, bool) or not isinstance(v, int) or v < 0 for v in videos):
+            problems.append(f"videos must be episode indices (integers >= 0); got {list(videos)}")
+        object.__setattr__(self, "videos", videos)
+        if not isinstance(self.name, str) or not self.name:
+            problems.append(f"name must be a non-empty string; got {self.name!r}")
+
+        if densities:
+            for short, config in normalized.items():
+                defaults = env_defaults(short)
+                if defaults is None or "vehicles_density" not in defaults:
+                    problems.append(
+                        f"env {short!r} has no vehicles_density setting (highway-env honours it "
+                        "in highway-v0, highway-fast-v0 and exit-v0/v1; the other scenarios place "
+                        "a fixed set of vehicles): sweep it in a config with densities = []"
+                    )
+                elif "vehicles_count" not in {**defaults, **config}:
+                    problems.append(f"env {short!r} has no vehicles_count to scale with density")
+        if problems:
+            raise ValueError("invalid sweep config: " + "; ".join(problems))
+
+    # ------------------------------------------------------------------ forms
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], source: str = "config") -> SweepConfig:
+        """A config from a plain dict (TOML/JSON form); unknown keys are an error.
+
+        Args:
+            data: the fields; ``envs`` may be a table, a list of ids or a single id.
+            source: named in error messages (e.g. the file).
+        """
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            known = ", ".join(f"{k} ({v})" for k, v in _FIELD_DOCS.items())
+            raise ValueError(f"{source}: unknown sweep setting(s) {unknown}; known: {known}")
+        fields = dict(data)
+        for name in ("agents", "densities", "videos"):
+            if name in fields and not isinstance(fields[name], str):
+                fields[name] = tuple(fields[name])
+        try:
+            return cls(**fields)
+        except ValueError as error:
+            raise ValueError(f"{source}: {error}") from None
+
+    @classmethod
+    def from_toml(cls, path: str | os.PathLike[str]) -> SweepConfig:
+        """Load a sweep from a TOML file (keys are the field names; ``[envs."<id>"]`` tables).
+
+        Raises:
+            FileNotFoundError: no such file.
+            ValueError: the file is not valid TOML or not a valid sweep.
+        """
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"no sweep config at {path}")
+        try:
+            data = _toml_loads(path.read_text())
+        except Exception as error:  # tomllib.TOMLDecodeError, or tomli's
+            raise ValueError(f"{path}: not valid TOML: {error}") from None
+        data.setdefault("name", path.stem)
+        return cls.from_dict(data, source=str(path))
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-serialisable dict that :meth:`from_dict` turns back into an equal config."""
+        data = dataclasses.asdict(self)
+        for name in ("agents", "densities", "videos"):
+            data[name] = list(data[name])
+        return data
+
+    def replace(self, **changes: Any) -> SweepConfig:
+        """A copy with some fields changed (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+    @property
+    def config_hash(self) -> str:
+        """16 hex digits of SHA-256 over the canonical JSON of every field except ``name``."""
+        data = self.to_dict()
+        data.pop("name")
+        text = json.dumps(data, sort_keys=True, separators=(",", ":"), allow_nan=False)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    @property
+    def metric_params(self) -> MetricParams:
+        """The thresholds the metrics use."""
+        return MetricParams(self.ttc_threshold, self.hard_brake, self.time_cap)
+
+    # ------------------------------------------------------------------ tasks
+
+    def density_axis(self) -> tuple[float | None, ...]:
+        """The densities of every env: ``densities``, or ``(None,)`` without a density axis."""
+        return self.densities if self.densities else (None,)
+
+    def cell_config(self, env: str, density: float | None) -> dict[str, Any]:
+        """The highway-env config of one (env, density) cell (see the module docstring)."""
+        config = copy.deepcopy(self.envs[env])
+        if density is None:
+            return config
+        defaults = env_defaults(env) or {}
+        count = config.get("vehicles_count", defaults.get("vehicles_count"))
+        reference = float(config.get("vehicles_density", defaults.get("vehicles_density", 1.0)))
+        config["vehicles_density"] = float(density)
+        config["vehicles_count"] = max(1, round(int(count) * float(density) / reference))
+        return config
+
+    def tasks(self) -> list[EpisodeTask]:
+        """Every episode, ordered episode index first so partial sweeps stay paired."""
+        cells = {
+            (env, density): self.cell_config(env, density)
+            for env in self.envs
+            for density in self.density_axis()
+        }
+        out = []
+        for episode in range(self.episodes):
+            for env in self.envs:
+                for density in self.density_axis():
+                    seed = episode_seed(self.seed, env, density, episode)
+                    for agent in self.agents:
+                        out.append(
+                            EpisodeTask(
+                                env=env,
+                                agent=agent,
+                                density=density,
+                                episode=episode,
+                                seed=seed,
+                                config=copy.deepcopy(cells[env, density]),
+                                max_vehicles=self.max_vehicles,
+                                radius=self.radius,
+                                config_hash=self.config_hash,
+                                video=episode in self.videos,
+                            )
+                        )
+        return out
+
+    def differences(self, other: SweepConfig) -> list[str]:
+        """Human-readable field differences (``field: A here, B there``), ``name`` included."""
+        mine, theirs = self.to_dict(), other.to_dict()
+        return [
+            f"{k}: {json.dumps(mine[k])} here, {json.dumps(theirs[k])} there"
+            for k in mine
+            if mine[k] != theirs.get(k)
+        ]

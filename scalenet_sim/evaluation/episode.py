@@ -1,0 +1,445 @@
+"""One closed-loop episode, as a worker runs it: :func:`run_episode` (a pure function of the task).
+
+The worker builds the agent by name, the env with the predictor that agent declares (``cv`` when
+it declares none) and the agent's ``env_config`` under the cell's config (top-level keys of the
+cell replace the agent's whole: highway-env config updates are shallow), resets both with the
+task's seed and drives until the env terminates or truncates. Every simulation frame is recorded
+through a hook on the road's ``step`` (installed after the wrapper's own), every observation
+through ``info``; the predictions given to the agent at time t are scored at t + 4 s against
+where each vehicle then was (:class:`envs.history.VehicleHistory` still holds t + 0.5 … t + 4 s).
+
+What comes back is an :class:`EpisodeOutcome` — the row's identifying fields and the
+:class:`~scalenet_sim.evaluation.metrics.EpisodeTrace` — and the metrics are computed by the
+caller, so metrics registered there count whatever process ran the episode. An exception inside
+the episode is caught and returned as a failed outcome with its traceback.
+
+Determinism: before each episode the worker sets torch to one thread, seeds Python's, numpy's and
+torch's global generators with the task seed, and restores the class constants of highway-env's
+vehicle classes to the values they had before the process built its first env
+(highway-env's intersection envs rewrite ``IDMVehicle.DISTANCE_WANTED`` and the comfort
+accelerations for the whole process, which would make an episode depend on what its worker ran
+before).
+"""
+
+from __future__ import annotations
+
+import copy
+import importlib
+import math
+import os
+import random
+import sys
+import tempfile
+import time
+import traceback
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from scalenet_sim.evaluation.config import NAMESPACE, EpisodeTask, density_key
+from scalenet_sim.evaluation.metrics import EpisodeTrace, classify_collision
+
+__all__ = ["EpisodeOutcome", "load_agent", "run_episode", "versions"]
+
+_VEHICLE_MODULES = (
+    "highway_env.vehicle.kinematics",
+    "highway_env.vehicle.controller",
+    "highway_env.vehicle.behavior",
+    "highway_env.vehicle.objects",
+)
+_SIMPLE = (bool, int, float, str, tuple, list, type(None))
+_SNAPSHOT: dict[type, dict[str, Any]] | None = None
+_VERSIONS: dict[str, str] | None = None
+
+
+@dataclass
+class EpisodeOutcome:
+    """What a worker returns for one task."""
+
+    task: EpisodeTask
+    status: str
+    """``ok`` or ``failed``."""
+    fields: dict[str, Any] = field(default_factory=dict)
+    """Row fields that are not metrics: predictor, traffic actually configured, versions."""
+    trace: EpisodeTrace | None = None
+    error: str = ""
+    """The traceback of a failed episode."""
+    wall_s: float = 0.0
+    video: bytes | None = None
+    """A GIF of the episode (``task.video``)."""
+
+
+def versions() -> dict[str, str]:
+    """Versions of what produced a row (package, highway-env, gymnasium, torch, Python)."""
+    global _VERSIONS
+    if _VERSIONS is None:
+        from importlib import metadata
+
+        import scalenet_sim
+
+        found = {"scalenet_sim_version": scalenet_sim.__version__}
+        for column, dist in (
+            ("highway_env_version", "highway-env"),
+            ("gymnasium_version", "gymnasium"),
+            ("torch_version", "torch"),
+        ):
+            try:
+                found[column] = metadata.version(dist)
+            except metadata.PackageNotFoundError:
+                found[column] = ""
+        found["python_version"] = ".".join(map(str, sys.version_info[:3]))
+        _VERSIONS = found
+    return dict(_VERSIONS)
+
+
+def load_agent(spec: str) -> Any:
+    """An agent from a registered name (``agents.load``) or a ``module:attr`` factory."""
+    if ":" in spec:
+        module, _, attr = spec.partition(":")
+        factory = getattr(importlib.import_module(module), attr)
+        return factory()
+    import agents
+
+    return agents.load(spec)
+
+
+# ---------------------------------------------------------------------- process hygiene
+
+
+def _vehicle_classes() -> list[type]:
+    classes: dict[int, type] = {}
+    for name in _VEHICLE_MODULES:
+        module = importlib.import_module(name)
+        for obj in vars(module).values():
+            if isinstance(obj, type) and obj.__module__.startswith("highway_env"):
+                classes[id(obj)] = obj
+    return list(classes.values())
+
+
+def _constants(cls: type) -> dict[str, Any]:
+    return {
+        k: copy.copy(v)
+        for k, v in vars(cls).items()
+        if not k.startswith("__") and isinstance(v, _SIMPLE)
+    }
+
+
+def restore_vehicle_constants() -> None:
+    """Put highway-env's vehicle class constants back as this process first saw them."""
+    global _SNAPSHOT
+    if _SNAPSHOT is None:
+        _SNAPSHOT = {cls: _constants(cls) for cls in _vehicle_classes()}
+        return
+    for cls, saved in _SNAPSHOT.items():
+        now = _constants(cls)
+        for name in now.keys() - saved.keys():
+            delattr(cls, name)
+        for name, value in saved.items():
+            if name not in now or now[name] != value:
+                setattr(cls, name, copy.copy(value))
+
+
+def _prepare_process(seed: int) -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    random.seed(seed)
+    np.random.seed(seed % 2**32)  # noqa: NPY002  (code we do not own may draw from it)
+    torch.manual_seed(seed)
+    restore_vehicle_constants()
+
+
+# ---------------------------------------------------------------------- recording
+
+
+def _wrapper(env: Any) -> Any:
+    from envs.wrapper import ScaleNetObservation
+
+    layer = env
+    while layer is not None:
+        if isinstance(layer, ScaleNetObservation):
+            return layer
+        layer = getattr(layer, "env", None)
+    raise TypeError(f"{env} holds no envs.wrapper.ScaleNetObservation")
+
+
+def _leader(road: Any, ego: Any) -> tuple[float, float]:
+    """Bumper-to-bumper gap [m] and closing speed [m/s] to the leader on the ego's lane."""
+    lane_index = ego.lane_index
+    if not lane_index:
+        return math.nan, math.nan
+    front, _ = road.neighbour_vehicles(ego, lane_index)
+    if front is None:
+        return math.nan, math.nan
+    lane = road.network.get_lane(lane_index)
+    s_ego = lane.local_coordinates(ego.position)[0]
+    s_front = lane.local_coordinates(front.position)[0]
+    gap = s_front - s_ego - (ego.LENGTH + front.LENGTH) / 2.0
+    heading = lane.heading_at(s_ego)
+    direction = np.array([math.cos(heading), math.sin(heading)])
+    closing = float(np.dot(ego.velocity, direction) - np.dot(front.velocity, direction))
+    return float(gap), closing
+
+
+def _collision_kind(road: Any, ego: Any) -> str:
+    """The side of the ego that its nearest crashed neighbour is on."""
+    others = [o for o in list(road.vehicles) + list(road.objects) if o is not ego]
+    crashed = [o for o in others if getattr(o, "crashed", False)] or others
+    if not crashed:  # cannot happen in highway-env: a collision has a partner
+        return "unknown"
+    partner = min(crashed, key=lambda o: float(np.linalg.norm(o.position - ego.position)))
+    offset = np.asarray(partner.position, float) - np.asarray(ego.position, float)
+    cos, sin = math.cos(ego.heading), math.sin(ego.heading)
+    dx = cos * offset[0] + sin * offset[1]
+    dy = -sin * offset[0] + cos * offset[1]
+    return classify_collision(
+        dx, dy, (ego.LENGTH, ego.WIDTH), (partner.LENGTH, getattr(partner, "WIDTH", ego.WIDTH))
+    )
+
+
+def ego_to_world(points_ego: np.ndarray, pose: tuple[float, float, float]) -> np.ndarray:
+    """Positions ``[..., 2]`` in the ego frame of ``pose`` (x, y, heading) → world frame.
+
+    The inverse of :func:`scalenet_sim.graph.positions_to_frame`.
+    """
+    x, y, heading = pose
+    cos, sin = math.cos(heading), math.sin(heading)
+    points = np.asarray(points_ego, dtype=np.float64)
+    world = np.empty_like(points)
+    world[..., 0] = x + cos * points[..., 0] - sin * points[..., 1]
+    world[..., 1] = y + sin * points[..., 0] + cos * points[..., 1]
+    return world
+
+
+class _Recorder:
+    """Frames, observations and prediction scores of one episode."""
+
+    def __init__(self, wrapper: Any) -> None:
+        self.wrapper = wrapper
+        self.base = wrapper.env.unwrapped
+        self.frequency = float(self.base.config["simulation_frequency"])
+        self.frames: dict[str, list] = {
+            k: []
+            for k in ("time", "position", "speed", "lane", "on_road", "crashed", "gap", "closing")
+        }
+        self.collision_kind = ""
+        self.observations: dict[str, list] = {
+            "prediction_ms": [],
+            "measured_density": [],
+            "vehicles_in_range": [],
+        }
+        self.pending: deque[tuple[float, np.ndarray, np.ndarray]] = deque()
+        self.errors: list[np.ndarray] = []
+        self.unscored = 0
+        self.score = wrapper.history.steps >= wrapper.future_steps
+
+    def hook(self) -> None:
+        """Record every simulation frame of this episode (after the wrapper's own hook)."""
+        base = self.base
+        road = base.road
+        inner = road.step
+
+        def step(dt: float) -> None:
+            inner(dt)
+            # AbstractEnv._simulate increments ``steps`` after ``road.step``.
+            self.frame((base.steps + 1) / self.frequency)
+
+        road.step = step
+        self.frame(base.steps / self.frequency)
+
+    def frame(self, now: float) -> None:
+        base = self.base
+        ego = base.vehicle
+        f = self.frames
+        was_crashed = bool(f["crashed"][-1]) if f["crashed"] else False
+        crashed = was_crashed or bool(ego.crashed)
+        if crashed and not was_crashed:
+            self.collision_kind = _collision_kind(base.road, ego)
+        gap, closing = _leader(base.road, ego)
+        f["time"].append(now)
+        f["position"].append(np.array(ego.position, dtype=np.float64))
+        f["speed"].append(float(ego.speed))
+        f["lane"].append(tuple(ego.lane_index) if ego.lane_index else None)
+        f["on_road"].append(bool(ego.on_road))
+        f["crashed"].append(crashed)
+        f["gap"].append(gap)
+        f["closing"].append(closing)
+
+    def observe(self, observation: dict, info: dict) -> None:
+        """Record one observation; queue its predictions; score those now 4 s old."""
+        o = self.observations
+        o["prediction_ms"].append(float(info.get("prediction_ms", math.nan)))
+        o["measured_density"].append(float(info.get("measured_density", math.nan)))
+        o["vehicles_in_range"].append(float(info.get("vehicles_in_range", math.nan)))
+        now = self.base.steps / self.frequency
+        if not self.score:
+            return
+        ego = self.base.vehicle
+        pose = (float(ego.position[0]), float(ego.position[1]), float(ego.heading))
+        mask = np.asarray(observation["prediction_mask"], bool)
+        ids = np.asarray(info["slot_vehicle_ids"])[1:][mask]
+        world = ego_to_world(np.asarray(observation["predictions"])[mask], pose)
+        self._score_due(now)
+        if ids.size:
+            self.pending.append((now, ids, world))
+
+    def _score_due(self, now: float) -> None:
+        history = self.wrapper.history
+        horizon = self.wrapper.future_steps * self.wrapper.dt
+        tolerance = 1e-6
+        while self.pending and self.pending[0][0] + horizon <= now + tolerance:
+            made, ids, world = self.pending.popleft()
+            target = made + horizon
+            # The grid at ``target`` reaches back (steps − 1)·dt; the history keeps ``horizon``.
+            if (now - target) + (history.steps - 1) * history.dt > history.horizon + tolerance:
+                self.unscored += len(ids)
+                continue
+            states, valid = history.grid([int(i) for i in ids], now=target)
+            future = states[-self.wrapper.future_steps :, :, :2].transpose(1, 0, 2)  # [K, F, 2]
+            seen = valid[-self.wrapper.future_steps :].all(axis=0)
+            self.unscored += int((~seen).sum())
+            if seen.any():
+                self.errors.append(np.linalg.norm(world[seen] - future[seen], axis=-1))
+
+    def trace(
+        self, rewards: list[float], env_step_s: list[float], agent_s: list[float]
+    ) -> EpisodeTrace:
+        f, o = self.frames, self.observations
+        self.unscored += sum(len(ids) for _, ids, _ in self.pending)
+        errors = (
+            np.concatenate(self.errors) if self.errors else np.zeros((0, self.wrapper.future_steps))
+        )
+        return EpisodeTrace(
+            frame_dt=1.0 / self.frequency,
+            time=np.asarray(f["time"], float),
+            position=np.asarray(f["position"], float).reshape(-1, 2),
+            speed=np.asarray(f["speed"], float),
+            lane=list(f["lane"]),
+            on_road=np.asarray(f["on_road"], bool),
+            crashed=np.asarray(f["crashed"], bool),
+            gap=np.asarray(f["gap"], float),
+            closing_speed=np.asarray(f["closing"], float),
+            collision_kind=self.collision_kind,
+            rewards=np.asarray(rewards, float),
+            env_step_s=np.asarray(env_step_s, float),
+            agent_s=np.asarray(agent_s, float),
+            prediction_ms=np.asarray(o["prediction_ms"], float),
+            measured_density=np.asarray(o["measured_density"], float),
+            vehicles_in_range=np.asarray(o["vehicles_in_range"], float),
+            prediction_errors=errors,
+            prediction_dt=float(self.wrapper.dt),
+            predictions_unscored=int(self.unscored),
+        )
+
+
+# ---------------------------------------------------------------------- the episode
+
+
+def _gif(frames: list[np.ndarray], fps: int) -> bytes:
+    from envs.video import write_clip
+
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "episode.gif"
+        write_clip([f for f in frames if f is not None], path, fps=fps)
+        return path.read_bytes()
+
+
+def _simulate(task: EpisodeTask, fields: dict[str, Any]) -> tuple[EpisodeTrace, bytes | None]:
+    import gymnasium as gym
+
+    import scalenet_sim  # noqa: F401  (registers the ids)
+
+    agent = load_agent(task.agent)
+    predictor = getattr(agent, "predictor", None) or "cv"
+    config = {**copy.deepcopy(getattr(agent, "env_config", None) or {}), **task.config}
+    fields["predictor"] = str(predictor)
+    env = gym.make(
+        f"{NAMESPACE}/{task.env}",
+        config=config,
+        predictor=predictor,
+        max_vehicles=task.max_vehicles,
+        radius=task.radius,
+        render_mode="rgb_array" if task.video else None,
+    )
+    try:
+        wrapper = _wrapper(env)
+        base = env.unwrapped
+        fields["vehicles_count"] = base.config.get("vehicles_count", "")
+        fields["vehicles_density"] = base.config.get("vehicles_density", "")
+        fields["policy_frequency"] = base.config.get("policy_frequency", "")
+        agent.attach(env)
+        observation, info = env.reset(seed=task.seed)
+        agent.reset(seed=task.seed)
+        recorder = _Recorder(wrapper)
+        recorder.hook()
+        recorder.observe(observation, info)
+        frames = [env.render()] if task.video else []
+        rewards: list[float] = []
+        env_step_s: list[float] = []
+        agent_s: list[float] = []
+        done = False
+        while not done:
+            started = time.perf_counter()
+            action = agent.act(observation, info)
+            acted = time.perf_counter()
+            observation, reward, terminated, truncated, info = env.step(action)
+            env_step_s.append(time.perf_counter() - acted)
+            agent_s.append(acted - started)
+            rewards.append(float(reward))
+            recorder.observe(observation, info)
+            if task.video:
+                frames.append(env.render())
+            done = bool(terminated or truncated)
+        trace = recorder.trace(rewards, env_step_s, agent_s)
+        video = None
+        if task.video:
+            video = _gif(frames, fps=2 * max(1, round(float(base.config["policy_frequency"]))))
+        return trace, video
+    finally:
+        env.close()
+
+
+def run_episode(task: EpisodeTask) -> EpisodeOutcome:
+    """Run one episode; never raises for a failure inside the episode (it is returned).
+
+    Args:
+        task: what to run (built by :meth:`SweepConfig.tasks`).
+
+    Returns:
+        An :class:`EpisodeOutcome` with the trace (``status="ok"``) or the traceback
+        (``status="failed"``).
+    """
+    started = time.perf_counter()
+    fields: dict[str, Any] = {
+        "density": density_key(task.density),
+        "seed": task.seed,
+        "config_hash": task.config_hash,
+        "predictor": "",
+        "vehicles_count": "",
+        "vehicles_density": "",
+        "policy_frequency": "",
+        **versions(),
+        "host": os.uname().nodename if hasattr(os, "uname") else "",
+    }
+    try:
+        _prepare_process(task.seed)
+        trace, video = _simulate(task, fields)
+    except Exception:
+        return EpisodeOutcome(
+            task=task,
+            status="failed",
+            fields=fields,
+            error=traceback.format_exc(),
+            wall_s=time.perf_counter() - started,
+        )
+    return EpisodeOutcome(
+        task=task,
+        status="ok",
+        fields=fields,
+        trace=trace,
+        wall_s=time.perf_counter() - started,
+        video=video,
+    )

@@ -1,0 +1,448 @@
+"""``run_sweep``: every episode of a sweep on a local process pool or a Ray cluster, resumably.
+
+The parent process makes the tasks, skips those already in ``OUT/episodes.csv``, sends the rest to
+workers (spawned processes of a ``ProcessPoolExecutor``, or Ray tasks), computes each episode's
+metrics from the trace that comes back, and appends the row the moment it arrives. Nothing a
+worker does depends on which worker it is or what it ran before
+(:mod:`scalenet_sim.evaluation.episode`), so the rows are the same for any worker count and
+either backend; only the wall-clock columns differ.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import multiprocessing
+import os
+import re
+import sys
+import time
+import traceback
+from collections.abc import Callable, Iterable
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from scalenet_sim.evaluation.config import EpisodeTask, SweepConfig, density_key
+from scalenet_sim.evaluation.episode import EpisodeOutcome, run_episode
+from scalenet_sim.evaluation.metrics import METRICS, compute_metrics
+from scalenet_sim.evaluation.store import KEY_COLUMNS, EpisodeStore, FolderLock, row_key
+
+__all__ = [
+    "BACKENDS",
+    "FIELD_COLUMNS",
+    "SweepResults",
+    "episode_columns",
+    "load_config",
+    "parse_row",
+    "run_sweep",
+]
+
+BACKENDS = ("local", "ray")
+
+#: Row columns that are not metrics (after the key columns).
+FIELD_COLUMNS = (
+    "seed",
+    "status",
+    "predictor",
+    "vehicles_count",
+    "vehicles_density",
+    "policy_frequency",
+    "config_hash",
+    "scalenet_sim_version",
+    "highway_env_version",
+    "gymnasium_version",
+    "torch_version",
+    "python_version",
+    "host",
+)
+_TAIL_COLUMNS = ("wall_s", "error")
+_INT_COLUMNS = ("episode", "seed", "vehicles_count", "policy_frequency")
+_FLOAT_COLUMNS = ("vehicles_density", "wall_s")
+
+
+def episode_columns(metrics: Iterable[str] | None = None) -> list[str]:
+    """The header of ``episodes.csv``: key, fields, every registered metric, wall time, error."""
+    names = list(METRICS) if metrics is None else list(metrics)
+    return [*KEY_COLUMNS, *FIELD_COLUMNS, *names, *_TAIL_COLUMNS]
+
+
+def parse_row(row: dict[str, Any]) -> dict[str, Any]:
+    """A row with numbers as numbers (metric columns as float, ``""`` as NaN), text as text."""
+    out = dict(row)
+    for column, value in row.items():
+        if column in _INT_COLUMNS:
+            out[column] = int(float(value)) if value not in ("", None) else None
+        elif column in _FLOAT_COLUMNS or (
+            column in METRICS and METRICS[column].aggregate != "category"
+        ):
+            out[column] = float(value) if value not in ("", None) else math.nan
+    return out
+
+
+def load_config(config: SweepConfig | str | os.PathLike[str] | dict[str, Any]) -> SweepConfig:
+    """A :class:`SweepConfig` from itself, a TOML path or a dict."""
+    if isinstance(config, SweepConfig):
+        return config
+    if isinstance(config, dict):
+        return SweepConfig.from_dict(config)
+    return SweepConfig.from_toml(config)
+
+
+@dataclass
+class SweepResults:
+    """What :func:`run_sweep` returns.
+
+    Attributes:
+        config: the sweep.
+        episodes: one row per episode of the sweep (this run's and earlier runs'), in task order,
+            numbers parsed (:func:`parse_row`).
+        ran: episodes run by this call (the others were in ``episodes.csv`` already).
+        out: the output folder, or None.
+        wall_s: wall time of this call.
+    """
+
+    config: SweepConfig
+    episodes: list[dict[str, Any]]
+    ran: int = 0
+    out: Path | None = None
+    wall_s: float = 0.0
+    _summary: list[dict[str, Any]] | None = field(default=None, repr=False)
+
+    @property
+    def failed(self) -> int:
+        """Episodes whose row says ``failed``."""
+        return sum(1 for r in self.episodes if r.get("status") != "ok")
+
+    @property
+    def summary(self) -> list[dict[str, Any]]:
+        """:func:`~scalenet_sim.evaluation.summarize` of the episodes (computed once)."""
+        if self._summary is None:
+            from scalenet_sim.evaluation.stats import summarize
+
+            self._summary = summarize(self.episodes, seed=self.config.seed)
+        return self._summary
+
+
+# ---------------------------------------------------------------------- checks
+
+
+def check_agents(names: Iterable[str]) -> None:
+    """Every agent is registered or a ``module:attr`` whose module can be found.
+
+    Raises:
+        ValueError: naming the unknown agents and listing the registered ones.
+    """
+    import agents
+
+    registered = agents.agent_names()
+    unknown = []
+    for name in names:
+        if ":" in name:
+            module = name.partition(":")[0]
+            try:
+                found = importlib.util.find_spec(module) is not None
+            except (ImportError, ValueError):
+                found = False
+            if not found:
+                unknown.append(name)
+        elif name not in registered:
+            unknown.append(name)
+    if unknown:
+        raise ValueError(
+            f"no agent named {', '.join(map(repr, unknown))}; registered agents: "
+            f"{', '.join(registered)} (or give a module:attr factory)"
+        )
+
+
+def _refuse_foreign(out: Path) -> None:
+    """Refuse a folder that holds files but no sweep (checked before anything is written)."""
+    if (out / "config.json").exists() or not out.exists():
+        return
+    leftovers = [p.name for p in out.iterdir() if p.name != ".sweep.lock"]
+    if leftovers:
+        raise FileExistsError(
+            f"{out} is not empty ({', '.join(sorted(leftovers)[:5])}) and holds no sweep "
+            "config.json; choose a new or empty output folder"
+        )
+
+
+def _prepare_out(out: Path, config: SweepConfig) -> None:
+    """Check that ``out`` is new, empty, or holds this very sweep; write its ``config.json``."""
+    path = out / "config.json"
+    if path.exists():
+        try:
+            saved = json.loads(path.read_text())
+            saved_hash, saved_config = saved["config_hash"], saved["config"]
+        except (ValueError, KeyError, TypeError):
+            raise ValueError(
+                f"{path} is not a sweep's config.json; use another output folder"
+            ) from None
+        if saved_hash != config.config_hash:
+            mine = config.to_dict()
+            diffs = [
+                f"{k}: {json.dumps(saved_config.get(k))} in {path}, {json.dumps(mine[k])} now"
+                for k in mine
+                if k != "name" and saved_config.get(k) != mine[k]
+            ] or [f"config hash {saved_hash} there, {config.config_hash} now"]
+            raise FileExistsError(
+                f"{out} holds the results of a different sweep ({'; '.join(diffs)}); rerun with "
+                "the same config to resume it, or choose another output folder"
+            )
+        return
+    _refuse_foreign(out)
+    from scalenet_sim.evaluation.episode import versions
+
+    out.mkdir(parents=True, exist_ok=True)
+    payload = {
+        "config_hash": config.config_hash,
+        "config": config.to_dict(),
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "command": " ".join(sys.argv),
+        **versions(),
+    }
+    temporary = path.with_name("config.json.tmp")
+    temporary.write_text(json.dumps(payload, indent=2) + "\n")
+    os.replace(temporary, path)
+
+
+# ---------------------------------------------------------------------- rows
+
+
+def outcome_row(outcome: EpisodeOutcome, config: SweepConfig) -> dict[str, Any]:
+    """The ``episodes.csv`` row of one outcome; metrics computed here (a failure fails the row)."""
+    task = outcome.task
+    row: dict[str, Any] = {
+        "env": task.env,
+        "agent": task.agent,
+        "density": density_key(task.density),
+        "episode": task.episode,
+        **outcome.fields,
+        "status": outcome.status,
+        "wall_s": outcome.wall_s,
+        "error": outcome.error,
+    }
+    if outcome.status == "ok" and outcome.trace is not None:
+        try:
+            row.update(compute_metrics(outcome.trace, config.metric_params))
+        except Exception:
+            row["status"] = "failed"
+            row["error"] = "computing the metrics failed:\n" + traceback.format_exc()
+    return row
+
+
+def _video_name(task: EpisodeTask) -> str:
+    density = density_key(task.density) or "own"
+    text = f"{task.env}_{task.agent}_{density}_{task.episode}"
+    return re.sub(r"[^A-Za-z0-9_.-]+", "-", text) + ".gif"
+
+
+# ---------------------------------------------------------------------- backends
+
+
+def _init_worker() -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    import agents  # noqa: F401  (registers the agents)
+    import scalenet_sim  # noqa: F401  (registers the envs)
+
+
+def _run_local(
+    tasks: list[EpisodeTask], workers: int, handle: Callable[[EpisodeOutcome], None]
+) -> None:
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(
+        max_workers=max(1, min(workers, len(tasks))),
+        mp_context=context,
+        initializer=_init_worker,
+    ) as pool:
+        futures = {pool.submit(run_episode, task): task for task in tasks}
+        pending = set(futures)
+        try:
+            while pending:
+                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for future in done:
+                    try:
+                        outcome = future.result()
+                    except BrokenProcessPool:
+                        raise RuntimeError(
+                            "a worker process died (killed, or out of memory) while running "
+                            f"{futures[future].key}; the episodes finished so far are saved: "
+                            "rerun the same command to resume"
+                        ) from None
+                    handle(outcome)
+        except BaseException:
+            for future in pending:
+                future.cancel()
+            raise
+
+
+def _run_ray(
+    tasks: list[EpisodeTask],
+    workers: int,
+    address: str | None,
+    handle: Callable[[EpisodeOutcome], None],
+) -> None:
+    try:
+        import ray
+    except ImportError:
+        raise ValueError("the ray backend needs Ray: pip install 'scalenet-sim[ray]'") from None
+    started_here = not ray.is_initialized()
+    if started_here:
+        options: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
+        if address:
+            options["address"] = address
+        else:
+            options["num_cpus"] = workers
+        ray.init(**options)
+    try:
+        remote = ray.remote(num_cpus=1, max_retries=0)(run_episode)
+        refs = {remote.remote(task): task for task in tasks}
+        pending = list(refs)
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            for ref in done:
+                try:
+                    outcome = ray.get(ref)
+                except ray.exceptions.RayError as error:
+                    task = refs[ref]
+                    outcome = EpisodeOutcome(
+                        task=task,
+                        status="failed",
+                        fields={"seed": task.seed, "config_hash": task.config_hash},
+                        error=f"the Ray task failed: {error}",
+                    )
+                handle(outcome)
+    finally:
+        if started_here:
+            ray.shutdown()
+
+
+# ---------------------------------------------------------------------- the sweep
+
+
+def run_sweep(
+    config: SweepConfig | str | os.PathLike[str] | dict[str, Any],
+    out: str | os.PathLike[str] | None = None,
+    workers: int = 1,
+    backend: str = "local",
+    address: str | None = None,
+    progress: bool = True,
+    retry_failed: bool = False,
+    report: bool = True,
+) -> SweepResults:
+    """Run every episode of a sweep that ``out`` does not hold yet.
+
+    Args:
+        config: a :class:`SweepConfig`, a TOML file, or a dict of its fields.
+        out: output folder (``episodes.csv``, ``config.json``, the report); None keeps the rows in
+            memory only. A folder holding a different sweep is refused, never overwritten.
+        workers: parallel episodes (processes of the local pool; CPUs of a local Ray instance).
+        backend: ``local`` (a spawn-safe process pool) or ``ray``.
+        address: Ray cluster address (``ray://host:10001`` or ``auto``); None starts a local Ray.
+        progress: show a progress bar with an ETA (stderr).
+        retry_failed: run the failed episodes in ``out`` again (their rows are replaced).
+        report: write ``summary.csv``, ``report.md`` and the plots into ``out`` at the end.
+
+    Returns:
+        :class:`SweepResults`. Failed episodes are rows with ``status="failed"`` and their
+        traceback in ``error``; the sweep goes on past them.
+
+    Raises:
+        ValueError: a bad argument, config or agent name.
+        FileExistsError: ``out`` holds something else, or another sweep is writing it.
+        RuntimeError: a worker process died (the finished episodes are kept; rerun to resume).
+    """
+    started = time.perf_counter()
+    config = load_config(config)
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be a positive integer; got {workers!r}")
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {', '.join(BACKENDS)}; got {backend!r}")
+    check_agents(config.agents)
+    tasks = config.tasks()
+    columns = episode_columns()
+    rows: dict[tuple[str, str, str, int], dict[str, Any]] = {}
+    out_path = Path(out) if out is not None else None
+    lock: FolderLock | None = None
+    store: EpisodeStore | None = None
+    try:
+        if out_path is not None:
+            _refuse_foreign(out_path)
+            lock = FolderLock(out_path)
+            _prepare_out(out_path, config)
+            store = EpisodeStore(out_path / "episodes.csv", columns)
+            rows = {k: parse_row(v) for k, v in store.open().items()}
+            if retry_failed:
+                failed = {k for k, r in rows.items() if r.get("status") != "ok"}
+                if failed:
+                    store.drop(failed)
+                    rows = {k: r for k, r in rows.items() if k not in failed}
+        todo = [t for t in tasks if t.key not in rows]
+        bar = _progress(len(tasks), len(tasks) - len(todo), config.name, progress)
+
+        def handle(outcome: EpisodeOutcome) -> None:
+            row = outcome_row(outcome, config)
+            if store is not None:
+                store.append(row)
+                if outcome.video is not None and out_path is not None:
+                    folder = out_path / "videos"
+                    folder.mkdir(exist_ok=True)
+                    target = folder / _video_name(outcome.task)
+                    if not target.exists():
+                        target.write_bytes(outcome.video)
+            rows[row_key(row)] = row
+            if bar is not None:
+                bar.update(1)
+                failed = sum(1 for r in rows.values() if r.get("status") != "ok")
+                if failed:
+                    bar.set_postfix(failed=failed)
+
+        try:
+            if todo:
+                if backend == "ray":
+                    _run_ray(todo, workers, address, handle)
+                else:
+                    _run_local(todo, workers, handle)
+        finally:
+            if bar is not None:
+                bar.close()
+    finally:
+        if store is not None:
+            store.close()
+        if lock is not None:
+            lock.close()
+    ordered = [
+        parse_row({c: rows[t.key].get(c, "") for c in columns}) for t in tasks if t.key in rows
+    ]
+    results = SweepResults(
+        config=config,
+        episodes=ordered,
+        ran=len(todo),
+        out=out_path,
+        wall_s=time.perf_counter() - started,
+    )
+    if out_path is not None and report:
+        from scalenet_sim.evaluation.report import write_report
+
+        write_report(out_path)
+    return results
+
+
+def _progress(total: int, done: int, name: str, enabled: bool) -> Any:
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(
+        total=total,
+        initial=done,
+        desc=f"sweep {name}",
+        unit="episode",
+        file=sys.stderr,
+        dynamic_ncols=True,
+    )
