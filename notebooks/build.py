@@ -156,7 +156,7 @@ from scalenet_sim.evaluation import SweepConfig, paired_differences, run_sweep, 
 SMALL = os.environ.get("SCALENET_SMALL") == "1"
 config = SweepConfig(
     name="notebook",
-    envs={"highway-v0": {"vehicles_count": 10, "duration": 6 if SMALL else 20}},
+    envs={"highway-v0": {"vehicles_count": 10, "duration": 10 if SMALL else 20}},
     agents=("idm", "planner-cv", "planner-scalenet"),
     densities=(0.5, 2.0),
     episodes=2 if SMALL else 6,
@@ -170,11 +170,11 @@ print(f"{len(results.episodes)} episodes in {results.wall_s:.0f} s, {results.fai
 
 print(summary_table(results.summary))"""),
     ("md", "Plots and the report, rebuilt from `episodes.csv` (what `scalenet-sim report` does):"),
-    ("code", """%matplotlib inline
+    ("code", """written = write_report(out)  # draws with matplotlib's Agg backend
+print(sorted(p.name for p in written.values()))
+%matplotlib inline
 import matplotlib.pyplot as plt
 
-written = write_report(out)
-print(sorted(p.name for p in written.values()))
 png = next(p for p in written.values() if p.name.startswith("collision"))
 plt.figure(figsize=(7, 4))
 plt.imshow(plt.imread(png))
