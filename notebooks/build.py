@@ -170,10 +170,11 @@ print(f"{len(results.episodes)} episodes in {results.wall_s:.0f} s, {results.fai
 
 print(summary_table(results.summary))"""),
     ("md", "Plots and the report, rebuilt from `episodes.csv` (what `scalenet-sim report` does):"),
-    ("code", """written = write_report(out)  # draws with matplotlib's Agg backend
+    ("code", """import matplotlib.pyplot as plt
+
+written = write_report(out)  # draws with matplotlib's Agg backend
 print(sorted(p.name for p in written.values()))
 %matplotlib inline
-import matplotlib.pyplot as plt
 
 png = next(p for p in written.values() if p.name.startswith("collision"))
 plt.figure(figsize=(7, 4))
