@@ -108,6 +108,7 @@ class IDMAgent(BaseAgent):
         ego = base.vehicle
         road = ego.road
         stand_in = IDMVehicle.create_from(ego)
+        stand_in.route = list(ego.route) if ego.route else ego.route  # its own copy: it pops it
         top = float(np.max(ego.target_speeds)) if hasattr(ego, "target_speeds") else 30.0
         stand_in.target_speed = self.desired_speed if self.desired_speed is not None else top
         stand_in.timer = IDMVehicle.LANE_CHANGE_DELAY + 1.0  # decide now, at every policy step
@@ -214,11 +215,27 @@ class PredictivePlanner(BaseAgent):
         self.config = config or PlannerConfig()
         self._index: dict[str, int] = {}
         self.last_scores: dict[str, dict[str, float]] = {}
+        self._prediction_dt = 0.5  # [s] the wrapper's prediction grid; attach() reads it
 
     def attach(self, env: gym.Env) -> None:
-        """Check the env's action type."""
+        """Check the env's action type, and the time grid of its predictions."""
         super().attach(env)
         self._index = meta_actions(env)
+        wrapper = env
+        while wrapper is not None and not hasattr(wrapper, "future_steps"):
+            wrapper = getattr(wrapper, "env", None)
+        if wrapper is None:
+            raise TypeError(
+                "PredictivePlanner reads predictions from envs.ScaleNetObservation; this env has "
+                "no such wrapper (make it with gym.make('scalenet_sim/<id>', ...))"
+            )
+        self._prediction_dt = float(wrapper.dt)
+        reach = wrapper.future_steps * self._prediction_dt
+        if self.config.horizon > reach + 1e-9:
+            raise ValueError(
+                f"PlannerConfig.horizon is {self.config.horizon} s but the predictions reach "
+                f"{reach} s ({wrapper.future_steps} steps of {self._prediction_dt} s)"
+            )
 
     # ------------------------------------------------------------------ roll-outs
 
@@ -276,8 +293,7 @@ class PredictivePlanner(BaseAgent):
         predictions = np.asarray(observation["predictions"], dtype=float)
         times = self._times()
         future_steps = predictions.shape[1]
-        dt = self.config.horizon / future_steps
-        knots = np.arange(future_steps + 1) * dt
+        knots = np.arange(future_steps + 1) * self._prediction_dt
         tracks = []
         for slot in np.flatnonzero(present):
             start = nodes[slot + 1, :2]

@@ -159,6 +159,13 @@ def test_planner_leaves_the_simulator_untouched() -> None:
     assert base.road.np_random.bit_generator.state == rng_state
 
 
+def test_planner_refuses_a_horizon_beyond_the_predictions() -> None:
+    planner = PredictivePlanner(predictor="cv", config=PlannerConfig(horizon=5.0))
+    env = _env(planner, **SMALL)
+    with pytest.raises(ValueError, match=r"horizon is 5\.0 s but the predictions reach 4\.0 s"):
+        planner.attach(env)
+
+
 def test_planner_reads_the_predictions_and_extrapolates_slots_without_one() -> None:
     planner = PredictivePlanner(predictor="cv", config=PlannerConfig(horizon=4.0, resolution=0.1))
     m, f = 3, 8

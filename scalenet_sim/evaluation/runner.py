@@ -265,16 +265,22 @@ def _run_local(
         try:
             while pending:
                 done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for future in done:
+                broken = 0
+                for future in done:  # save every episode that did finish before raising
                     try:
                         outcome = future.result()
                     except BrokenProcessPool:
-                        raise RuntimeError(
-                            "a worker process died (killed, or out of memory) while running "
-                            f"{futures[future].key}; the episodes finished so far are saved: "
-                            "rerun the same command to resume"
-                        ) from None
+                        broken += 1
+                        continue
                     handle(outcome)
+                if broken:
+                    # The pool fails every unfinished future alike: which task's worker died
+                    # cannot be told from here.
+                    raise RuntimeError(
+                        "a worker process died (killed, or out of memory) with "
+                        f"{broken + len(pending)} episodes unfinished; the episodes finished so "
+                        "far are saved: rerun the same command to resume"
+                    )
         except BaseException:
             for future in pending:
                 future.cancel()

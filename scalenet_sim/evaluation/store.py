@@ -207,7 +207,9 @@ class EpisodeStore:
             text = self.path.read_text(encoding="utf-8")
             header, _, body = text.partition("\n")
             kept = [header + "\n"]
-            for line in body.splitlines(keepends=True):
+            # rows end in "\n" only; str.splitlines would also split inside an escaped
+            # traceback at characters such as \x0c or \u2028
+            for line in (piece + "\n" for piece in body.split("\n") if piece):
                 row = next(csv.DictReader(io.StringIO(header + "\n" + line)))
                 if row_key(row) not in keys:
                     kept.append(line)
