@@ -161,7 +161,7 @@ def test_planner_leaves_the_simulator_untouched() -> None:
 
 def test_planner_refuses_a_horizon_beyond_the_predictions() -> None:
     planner = PredictivePlanner(predictor="cv", config=PlannerConfig(horizon=5.0))
-    env = _env(planner, **SMALL)
+    env = gym.make("scalenet_sim/highway-v0", predictor="cv", config=planner.env_config)
     with pytest.raises(ValueError, match=r"horizon is 5\.0 s but the predictions reach 4\.0 s"):
         planner.attach(env)
 
