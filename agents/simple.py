@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 from typing import Any
 
 import gymnasium as gym
@@ -39,7 +40,7 @@ class RandomAgent(BaseAgent):
     def attach(self, env: gym.Env) -> None:
         """Sample from this env's action space."""
         super().attach(env)
-        self._space = copy_space(env.action_space)
+        self._space = copy.deepcopy(env.action_space)  # its own generator: the env's is left alone
         self._space.seed(self._seed)
 
     def reset(self, seed: int | None = None) -> None:
@@ -55,9 +56,3 @@ class RandomAgent(BaseAgent):
         sample = self._space.sample()
         return int(sample) if isinstance(sample, np.integer) else sample
 
-
-def copy_space(space: gym.Space) -> gym.Space:
-    """A copy of ``space`` with its own generator (the env's is left alone)."""
-    import copy
-
-    return copy.deepcopy(space)
