@@ -87,6 +87,8 @@ def test_config_errors_name_the_problem(tmp_path) -> None:
         SweepConfig(densities=(1.0, -1.0))
     with pytest.raises(ValueError, match="agents are listed twice"):
         SweepConfig(agents=("idm", "idm"))
+    with pytest.raises(ValueError, match=r"ttc_threshold \(12.0 s\) must be below time_cap"):
+        SweepConfig(ttc_threshold=12.0, time_cap=10.0)
     bad = tmp_path / "bad.toml"
     bad.write_text("agents = [")
     with pytest.raises(ValueError, match="not valid TOML"):

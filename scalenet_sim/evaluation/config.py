@@ -270,6 +270,16 @@ class SweepConfig:
                 problems.append(f"{name} must be a positive number; got {value!r}")
             else:
                 object.__setattr__(self, name, float(value))
+        if (
+            isinstance(self.ttc_threshold, float)
+            and isinstance(self.time_cap, float)
+            and self.ttc_threshold >= self.time_cap
+        ):
+            # frames without a closing leader count as time_cap: they would all fall below
+            problems.append(
+                f"ttc_threshold ({self.ttc_threshold} s) must be below time_cap "
+                f"({self.time_cap} s), the TTC given to frames without a closing leader"
+            )
         if not isinstance(self.hard_brake, int | float) or self.hard_brake >= 0:
             problems.append(
                 f"hard_brake must be a negative acceleration [m/s²]; got {self.hard_brake!r}"
