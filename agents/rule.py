@@ -17,6 +17,7 @@ import gymnasium as gym
 import numpy as np
 
 from agents.base import BaseAgent
+from scalenet_sim.graph import positions_to_frame
 
 __all__ = ["IDMAgent", "PlannerConfig", "PredictivePlanner", "meta_actions"]
 
@@ -221,14 +222,9 @@ class PredictivePlanner(BaseAgent):
         """Check the env's action type, and the time grid of its predictions."""
         super().attach(env)
         self._index = meta_actions(env)
-        wrapper = env
-        while wrapper is not None and not hasattr(wrapper, "future_steps"):
-            wrapper = getattr(wrapper, "env", None)
-        if wrapper is None:
-            raise TypeError(
-                "PredictivePlanner reads predictions from envs.ScaleNetObservation; this env has "
-                "no such wrapper (make it with gym.make('scalenet_sim/<id>', ...))"
-            )
+        from envs.wrapper import find_wrapper
+
+        wrapper = find_wrapper(env)  # the planner reads its predictions
         self._prediction_dt = float(wrapper.dt)
         reach = wrapper.future_steps * self._prediction_dt
         if self.config.horizon > reach + 1e-9:
@@ -278,10 +274,8 @@ class PredictivePlanner(BaseAgent):
         frame_times = np.arange(n_frames + 1) / frequency
         times = self._times()
         sampled = np.stack([np.interp(times, frame_times, poses[:, c]) for c in range(4)], -1)
-        # world → ego frame now
-        dx, dy = sampled[:, 0] - ego.position[0], sampled[:, 1] - ego.position[1]
-        cos, sin = np.cos(ego.heading), np.sin(ego.heading)
-        sampled[:, 0], sampled[:, 1] = cos * dx + sin * dy, -sin * dx + cos * dy
+        pose = np.array([*ego.position, ego.heading])
+        sampled[:, :2] = positions_to_frame(sampled[:, :2], pose)  # world → ego frame now
         sampled[:, 2] = np.interp(times, frame_times, np.unwrap(poses[:, 2])) - ego.heading
         return sampled
 

@@ -51,7 +51,7 @@ from envs.history import VehicleHistory
 from scalenet_sim.graph import normalize_edges, positions_to_frame
 from scalenet_sim.predictors import ConstantVelocityPredictor, Predictor, load_predictor
 
-__all__ = ["ORACLE", "ScaleNetObservation", "WallTime"]
+__all__ = ["ORACLE", "ScaleNetObservation", "WallTime", "find_wrapper"]
 
 ORACLE = "oracle"
 _VELOCITY_BOUND = 80.0  # [m/s] beyond any highway-env speed
@@ -396,3 +396,20 @@ class ScaleNetObservation(gym.Wrapper):
         ego = base.vehicle
         pose = np.array([*ego.position, ego.heading])
         return positions_to_frame(world, pose).astype(np.float32)
+
+
+def find_wrapper(env: gym.Env) -> ScaleNetObservation:
+    """The :class:`ScaleNetObservation` inside ``env`` (``gym.make`` adds layers around it).
+
+    Raises:
+        TypeError: ``env`` holds none (it was not made as ``scalenet_sim/<id>`` or wrapped).
+    """
+    layer: Any = env
+    while layer is not None:
+        if isinstance(layer, ScaleNetObservation):
+            return layer
+        layer = getattr(layer, "env", None)
+    raise TypeError(
+        f"{env} holds no envs.wrapper.ScaleNetObservation (make it with "
+        "gym.make('scalenet_sim/<id>', ...) or wrap a highway-env env in ScaleNetObservation)"
+    )

@@ -152,7 +152,6 @@ def test_planner_leaves_the_simulator_untouched() -> None:
     rng_state = copy.deepcopy(base.road.np_random.bit_generator.state)
     before = [(id(v), tuple(v.position), v.speed) for v in base.road.vehicles]
     agent.act(obs, info)
-    IDMAgent().__class__  # noqa: B018
     idm = agents.load("idm", env=env)
     idm.act(obs, info)
     assert [(id(v), tuple(v.position), v.speed) for v in base.road.vehicles] == before

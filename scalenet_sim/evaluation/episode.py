@@ -156,14 +156,9 @@ def _prepare_process(seed: int) -> None:
 
 
 def _wrapper(env: Any) -> Any:
-    from envs.wrapper import ScaleNetObservation
+    from envs.wrapper import find_wrapper
 
-    layer = env
-    while layer is not None:
-        if isinstance(layer, ScaleNetObservation):
-            return layer
-        layer = getattr(layer, "env", None)
-    raise TypeError(f"{env} holds no envs.wrapper.ScaleNetObservation")
+    return find_wrapper(env)
 
 
 def _leader(road: Any, ego: Any) -> tuple[float, float]:
