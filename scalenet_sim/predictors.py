@@ -39,6 +39,7 @@ from scalenet_sim.models import MODEL_TYPES, TrajectoryModel, build_model
 from scalenet_sim.models.common import constant_velocity
 
 __all__ = [
+    "INT8_FLOAT_LAYERS",
     "SHIPPED_CHECKPOINTS",
     "ConstantVelocityPredictor",
     "NeuralPredictor",
@@ -188,7 +189,8 @@ class NeuralPredictor(Predictor):
         device: where to run it.
         radius: sensing radius [m].
         precision: ``"fp32"``, or ``"int8"`` — the LSTMs and linear layers dynamically quantised
-            to int8 weights (CPU only; ``benchmarks/precision.py`` measures speed and accuracy).
+            to int8, except the input layers (:func:`quantize_int8`; CPU only;
+            ``benchmarks/precision.py`` measures speed and accuracy).
         min_history: vehicles observed for fewer history steps than this are predicted at
             constant velocity instead. The learned models were trained on windows whose targets
             almost always have all 8 steps; with 5 steps or fewer (every vehicle in the first
@@ -239,19 +241,33 @@ class NeuralPredictor(Predictor):
         return future
 
 
+INT8_FLOAT_LAYERS = ("embed", "encoder")
+"""Layers :func:`quantize_int8` keeps in fp32: those that read the raw (scaled) states. Dynamic
+quantisation maps a whole input tensor to 256 levels; over the range of a 3.5 s own-frame history
+(≈ 100 m) a level is ≈ 0.4 m and ≈ 0.4 m/s, which wiped out the velocity the models extrapolate
+(int8 everywhere: V-LSTM's RMSE at 4 s went from 0.89 to 3.1 m, as bad as constant velocity)."""
+
+
 def quantize_int8(model: TrajectoryModel) -> TrajectoryModel:
-    """A copy of ``model`` with its LSTMs and linear layers dynamically quantised to int8."""
+    """A copy of ``model`` with its LSTMs and linear layers dynamically quantised to int8.
+
+    The layers named in :data:`INT8_FLOAT_LAYERS` stay fp32 (see there).
+    """
     import copy
     import warnings
 
+    spec = {
+        name: torch.ao.quantization.default_dynamic_qconfig
+        for name, module in model.named_modules()
+        if isinstance(module, torch.nn.LSTM | torch.nn.Linear)
+        and name.split(".")[0] not in INT8_FLOAT_LAYERS
+    }
     with warnings.catch_warnings():
         # torch.ao.quantization is marked deprecated in favour of torchao; its dynamic
         # quantisation still works in the supported torch range and needs no extra package.
         warnings.simplefilter("ignore", DeprecationWarning)
         warnings.simplefilter("ignore", UserWarning)
-        return torch.ao.quantization.quantize_dynamic(
-            copy.deepcopy(model), {torch.nn.LSTM, torch.nn.Linear}, dtype=torch.qint8
-        )
+        return torch.ao.quantization.quantize_dynamic(copy.deepcopy(model), spec, dtype=torch.qint8)
 
 
 PredictorFactory = Callable[..., Predictor]

@@ -317,7 +317,7 @@ def test_missing_files_are_named(tmp_path, checkpoint) -> None:
 
 def test_int8_precision_runs_quantised_layers(rng) -> None:
     # Speed and accuracy of int8 on trained weights are measured by benchmarks/precision.py (it
-    # is no faster here and much less accurate); this checks the path itself.
+    # is no faster here and less accurate); this checks the path itself.
     states, valid = highway_scene(rng, 6, spread=20.0)
     torch.manual_seed(3)
     model = build_model("scalenet")
@@ -326,6 +326,10 @@ def test_int8_precision_runs_quantised_layers(rng) -> None:
     np.testing.assert_array_equal(int8.valid, fp32.valid)
     assert np.abs(int8.future - fp32.future).max() < 0.1  # metres, on these untrained weights
     assert not np.array_equal(int8.future, fp32.future)  # it really is another computation
+    quantised = NeuralPredictor(model, precision="int8").model
+    assert type(quantised.encoder) is torch.nn.LSTM  # reads the raw states: kept in fp32
+    assert type(quantised.decoder) is not torch.nn.LSTM  # the dynamically quantised LSTM
+    assert type(quantised.mlp[0]) is not torch.nn.Linear
     with pytest.raises(ValueError, match="precision must be 'fp32' or 'int8'"):
         NeuralPredictor(model, precision="fp16")
 
