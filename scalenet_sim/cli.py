@@ -87,6 +87,7 @@ def _train(args: argparse.Namespace) -> int:
         include_crash=args.include_crash,
         seed=args.seed,
         device=args.device,
+        init_from=args.init_from,
     )
     result = train(config, args.out, resume=args.resume, progress=not args.no_progress)
     print(json.dumps(result))
@@ -344,6 +345,10 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--include-crash", action="store_true", help="train on crash windows too")
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--device", default="cpu", help="cpu or cuda")
+    tr.add_argument(
+        "--init-from",
+        help="start from this checkpoint's matching weights (e.g. SCALE-Net from a trained V-LSTM)",
+    )
     tr.add_argument("--resume", action="store_true", help="continue from OUT/state.pt")
     tr.add_argument("--no-progress", action="store_true")
     tr.set_defaults(handler=_train)

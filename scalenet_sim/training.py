@@ -14,6 +14,11 @@
   validation RMSE), ``out/last/`` (the same format, every epoch), ``out/state.pt`` (optimiser,
   scheduler, epoch and random states, to resume), ``out/log.csv`` and TensorBoard events in
   ``out/tensorboard/``, ``out/train_config.json``.
+- **Warm start** (``init_from``): the run starts from another checkpoint's weights wherever the
+  parameter names and shapes match (:func:`warm_start`). From a trained V-LSTM, SCALE-Net gets
+  V-LSTM's encoder, decoder and output MLP; the encoder's input columns for the EGCN features
+  start at zero, so the model starts out predicting exactly as that V-LSTM does and training can
+  only add what the interaction features explain. The EGCN starts from its usual initialisation.
 - **Several processes** (``torchrun --nproc_per_node=K``): each process trains on a disjoint
   shard of every epoch's windows; gradients are averaged by ``DistributedDataParallel`` (gloo on
   the CPU, NCCL on GPUs); rank 0 validates, logs and saves.
@@ -52,6 +57,7 @@ __all__ = [
     "evaluate",
     "rmse_loss",
     "train",
+    "warm_start",
 ]
 
 #: Reported horizons [s] → future step index (0.5 s steps).
@@ -94,6 +100,8 @@ class TrainConfig:
     """Seeds Python, numpy and torch."""
     device: str = "cpu"
     """``cpu`` or ``cuda`` (``cuda:<rank>`` under torchrun)."""
+    init_from: str | None = None
+    """A checkpoint directory whose matching weights start the run (:func:`warm_start`)."""
 
     def __post_init__(self) -> None:
         problems = []
@@ -107,6 +115,8 @@ class TrainConfig:
             problems.append("decay must be >= 0, batch_size and stride >= 1")
         if self.balance not in ("none", "oversample", "downsample"):
             problems.append(f"balance must be none, oversample or downsample; got {self.balance!r}")
+        if self.init_from is not None and not Path(self.init_from).exists():
+            problems.append(f"init_from {self.init_from!r} does not exist (a checkpoint directory)")
         if problems:
             raise ValueError("TrainConfig: " + "; ".join(problems))
 
@@ -316,6 +326,51 @@ def _world() -> tuple[int, int]:
     return 0, 1
 
 
+def warm_start(model: torch.nn.Module, source: torch.nn.Module) -> list[str]:
+    """Copy ``source``'s weights into ``model`` wherever names and shapes match.
+
+    A parameter whose source is narrower only in its last dimension (an LSTM's input weights
+    when ``model`` feeds it extra features) gets the source's columns first and zeros in the
+    extra ones. Parameters ``source`` lacks keep their initialisation.
+
+    Returns:
+        The names copied (fully or by columns).
+
+    Raises:
+        ValueError: a shared name has incompatible shapes, or nothing matches.
+    """
+    target_state = model.state_dict()
+    copied = []
+    with torch.no_grad():
+        for name, value in source.state_dict().items():
+            if name not in target_state:
+                continue
+            target = target_state[name]
+            if target.shape == value.shape:
+                target.copy_(value)
+            elif (
+                target.dim() == value.dim() == 2
+                and target.shape[0] == value.shape[0]
+                and target.shape[1] > value.shape[1]
+            ):
+                target.zero_()
+                target[:, : value.shape[1]] = value
+            else:
+                raise ValueError(
+                    f"warm start: {name} has shape {tuple(value.shape)} in the source and "
+                    f"{tuple(target.shape)} in the model; only equal shapes or extra input "
+                    "columns can be carried over"
+                )
+            copied.append(name)
+    if not copied:
+        raise ValueError(
+            f"warm start: no parameter of the source {type(source).__name__} matches the "
+            f"model {type(model).__name__}"
+        )
+    model.load_state_dict(target_state)
+    return copied
+
+
 def train(
     config: TrainConfig, out: str | os.PathLike[str], resume: bool = False, progress: bool = True
 ) -> dict[str, Any]:
@@ -364,7 +419,12 @@ def train(
     if config.max_val_windows and len(val_indices) > config.max_val_windows:
         val_indices = np.sort(val_rng.choice(val_indices, config.max_val_windows, replace=False))
 
-    model = build_model(config.model, config.model_config or None).to(device)
+    model = build_model(config.model, config.model_config or None)
+    if config.init_from and not resume:
+        from scalenet_sim.checkpoint import load_checkpoint
+
+        warm_start(model, load_checkpoint(config.init_from)[0])
+    model = model.to(device)
     wrapped: torch.nn.Module = model
     if distributed:
         wrapped = torch.nn.parallel.DistributedDataParallel(model)

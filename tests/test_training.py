@@ -23,6 +23,7 @@ from scalenet_sim.training import (
     evaluate,
     rmse_loss,
     train,
+    warm_start,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -143,6 +144,47 @@ def test_resume_continues_from_its_step(dataset_dir, tmp_path) -> None:
     for key, tensor in a.state_dict().items():
         torch.testing.assert_close(b.state_dict()[key], tensor, msg=key)
     assert resumed["best_val_rmse"] == pytest.approx(straight["best_val_rmse"], rel=1e-5)
+
+
+def test_warm_start_from_vlstm_makes_scalenet_predict_as_that_vlstm(dataset_dir, tmp_path) -> None:
+    from scalenet_sim.models import build_model
+
+    small = {"encoder_hidden": 16, "decoder_hidden": 16}
+    torch.manual_seed(0)
+    vlstm = build_model("vlstm", small).eval()
+    scalenet = build_model("scalenet", small).eval()
+    copied = warm_start(scalenet, vlstm)
+    assert "encoder.weight_ih_l0" in copied and not any(n.startswith("egcn") for n in copied)
+    ih = scalenet.encoder.weight_ih_l0
+    assert ih.shape[1] == 5 + scalenet.config.gcn_features[-1]
+    assert not ih[:, 5:].any()  # the EGCN features start with no say
+    batch = collate([WindowDataset(dataset_dir, "val")[i] for i in range(8)])
+    with torch.no_grad():
+        torch.testing.assert_close(scalenet(batch.scene), vlstm(batch.scene))
+    with pytest.raises(ValueError, match="shape"):
+        warm_start(build_model("vlstm", {"encoder_hidden": 8, "decoder_hidden": 8}), vlstm)
+    with pytest.raises(ValueError, match="no parameter"):
+        warm_start(torch.nn.Linear(2, 2), vlstm)
+    # Through the training run: the warm start is where its first epoch starts from.
+    from scalenet_sim.checkpoint import save_checkpoint
+
+    save_checkpoint(vlstm, tmp_path / "vlstm")
+    common = dict(data=str(dataset_dir), model="scalenet", batch_size=16, balance="none")
+    config = TrainConfig(
+        epochs=(0, 1),
+        epoch_windows=16,
+        model_config=small,
+        init_from=str(tmp_path / "vlstm"),
+        lr=(1e-3, 1e-9),
+        **common,
+    )
+    train(config, tmp_path / "run", progress=False)
+    after, _ = load_checkpoint(tmp_path / "run" / "last")
+    torch.testing.assert_close(
+        after.decoder.weight_hh_l0, vlstm.decoder.weight_hh_l0, atol=1e-6, rtol=0
+    )  # a learning rate of 1e-9 cannot move it by more
+    with pytest.raises(ValueError, match=r"init_from .* does not exist"):
+        TrainConfig(init_from=str(tmp_path / "absent"), **common)
 
 
 @pytest.mark.slow
