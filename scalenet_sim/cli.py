@@ -87,7 +87,7 @@ def _train(args: argparse.Namespace) -> int:
         include_crash=args.include_crash,
         seed=args.seed,
         device=args.device,
-        init_from=args.init_from,
+        init_from=tuple(args.init_from) if args.init_from else None,
     )
     result = train(config, args.out, resume=args.resume, progress=not args.no_progress)
     print(json.dumps(result))
@@ -347,7 +347,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--device", default="cpu", help="cpu or cuda")
     tr.add_argument(
         "--init-from",
-        help="start from this checkpoint's matching weights (e.g. SCALE-Net from a trained V-LSTM)",
+        action="append",
+        help="start from this checkpoint's matching weights (e.g. SCALE-Net from a trained "
+        "V-LSTM); repeat to apply several in order",
     )
     tr.add_argument("--resume", action="store_true", help="continue from OUT/state.pt")
     tr.add_argument("--no-progress", action="store_true")

@@ -100,8 +100,10 @@ class TrainConfig:
     """Seeds Python, numpy and torch."""
     device: str = "cpu"
     """``cpu`` or ``cuda`` (``cuda:<rank>`` under torchrun)."""
-    init_from: str | None = None
-    """A checkpoint directory whose matching weights start the run (:func:`warm_start`)."""
+    init_from: str | tuple[str, ...] | None = None
+    """Checkpoint directories whose matching weights start the run, applied in order
+    (:func:`warm_start`): ``(scalenet_ckpt, vlstm_ckpt)`` takes the EGCN from the first and the
+    LSTMs and MLP from the second."""
 
     def __post_init__(self) -> None:
         problems = []
@@ -115,10 +117,17 @@ class TrainConfig:
             problems.append("decay must be >= 0, batch_size and stride >= 1")
         if self.balance not in ("none", "oversample", "downsample"):
             problems.append(f"balance must be none, oversample or downsample; got {self.balance!r}")
-        if self.init_from is not None and not Path(self.init_from).exists():
-            problems.append(f"init_from {self.init_from!r} does not exist (a checkpoint directory)")
+        for path in self.init_paths():
+            if not Path(path).exists():
+                problems.append(f"init_from {path!r} does not exist (a checkpoint directory)")
         if problems:
             raise ValueError("TrainConfig: " + "; ".join(problems))
+
+    def init_paths(self) -> list[str]:
+        """The warm-start checkpoints, in the order they are applied."""
+        if self.init_from is None:
+            return []
+        return [self.init_from] if isinstance(self.init_from, str) else list(self.init_from)
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict."""
@@ -420,10 +429,11 @@ def train(
         val_indices = np.sort(val_rng.choice(val_indices, config.max_val_windows, replace=False))
 
     model = build_model(config.model, config.model_config or None)
-    if config.init_from and not resume:
+    if not resume:
         from scalenet_sim.checkpoint import load_checkpoint
 
-        warm_start(model, load_checkpoint(config.init_from)[0])
+        for path in config.init_paths():
+            warm_start(model, load_checkpoint(path)[0])
     model = model.to(device)
     wrapped: torch.nn.Module = model
     if distributed:

@@ -161,6 +161,14 @@ def test_warm_start_from_vlstm_makes_scalenet_predict_as_that_vlstm(dataset_dir,
     batch = collate([WindowDataset(dataset_dir, "val")[i] for i in range(8)])
     with torch.no_grad():
         torch.testing.assert_close(scalenet(batch.scene), vlstm(batch.scene))
+    # Applied in order: the EGCN of a trained SCALE-Net, then everything V-LSTM has.
+    other = build_model("scalenet", small).eval()
+    combined = build_model("scalenet", small).eval()
+    warm_start(combined, other)
+    warm_start(combined, vlstm)
+    torch.testing.assert_close(combined.egcn[0].w_gcn, other.egcn[0].w_gcn)
+    torch.testing.assert_close(combined.decoder.weight_hh_l0, vlstm.decoder.weight_hh_l0)
+    assert not combined.encoder.weight_ih_l0[:, 5:].any()
     with pytest.raises(ValueError, match="shape"):
         warm_start(build_model("vlstm", {"encoder_hidden": 8, "decoder_hidden": 8}), vlstm)
     with pytest.raises(ValueError, match="no parameter"):
