@@ -85,6 +85,17 @@ def main() -> None:
                 f"{r['4s'] / cv4:.2f}× | {dense:.3f} |"
             )
     if args.ship:
+        # Provenance of warm starts (train --init-from), read before any shipped file is replaced:
+        # a run may have started from the very checkpoints this loop overwrites.
+        warm: dict[str, list[dict]] = {}
+        for model in MODELS:
+            if model in predictors:
+                config = document["runs"][model]["train_config"]
+                paths = config.get("init_from") or []
+                warm[model] = [
+                    {"path": str(p), **_provenance(load_checkpoint(p)[1].metadata)}
+                    for p in ([paths] if isinstance(paths, str) else paths)
+                ]
         for model in MODELS:
             if model not in predictors:
                 continue
@@ -95,6 +106,7 @@ def main() -> None:
                 "data_versions": manifest["versions"],
                 "schedule": document["runs"][model]["train_config"],
                 "training_wall_s": document["runs"][model]["wall_s"],
+                "warm_start_from": warm[model],
                 "test_metrics": {
                     split: report["results"][model] for split, report in reports.items()
                 },
@@ -121,6 +133,12 @@ def _without_interaction(predictor: NeuralPredictor) -> NeuralPredictor:
     ablated = _Ablated(predictor.model, predictor.info)
     ablated.name = "scalenet-without-interaction"
     return ablated
+
+
+def _provenance(metadata: dict) -> dict:
+    """What a warm-started checkpoint must carry about the checkpoint it started from."""
+    keys = ("schedule", "epoch", "training_wall_s", "data_recipe", "warm_start_from")
+    return {k: metadata[k] for k in keys if k in metadata}
 
 
 def _dense_rmse(values: dict) -> float:
