@@ -21,6 +21,7 @@ import torch
 from scalenet_sim.accuracy import accuracy_report, plot_accuracy
 from scalenet_sim.checkpoint import load_checkpoint, save_checkpoint
 from scalenet_sim.predictors import SHIPPED_CHECKPOINTS, NeuralPredictor
+from scalenet_sim.training import WARM_START_FILE
 
 ROOT = Path(__file__).resolve().parent
 MODELS = ("vlstm", "cslstm", "scalenet")
@@ -85,17 +86,13 @@ def main() -> None:
                 f"{r['4s'] / cv4:.2f}× | {dense:.3f} |"
             )
     if args.ship:
-        # Provenance of warm starts (train --init-from), read before any shipped file is replaced:
-        # a run may have started from the very checkpoints this loop overwrites.
-        warm: dict[str, list[dict]] = {}
-        for model in MODELS:
-            if model in predictors:
-                config = document["runs"][model]["train_config"]
-                paths = config.get("init_from") or []
-                warm[model] = [
-                    {"path": str(p), **_provenance(load_checkpoint(p)[1].metadata)}
-                    for p in ([paths] if isinstance(paths, str) else paths)
-                ]
+        # Warm starts (train --init-from) recorded their sources when the run began.
+        warm = {
+            model: json.loads((args.runs / model / WARM_START_FILE).read_text())
+            if (args.runs / model / WARM_START_FILE).exists()
+            else []
+            for model in MODELS
+        }
         for model in MODELS:
             if model not in predictors:
                 continue
@@ -133,12 +130,6 @@ def _without_interaction(predictor: NeuralPredictor) -> NeuralPredictor:
     ablated = _Ablated(predictor.model, predictor.info)
     ablated.name = "scalenet-without-interaction"
     return ablated
-
-
-def _provenance(metadata: dict) -> dict:
-    """What a warm-started checkpoint must carry about the checkpoint it started from."""
-    keys = ("schedule", "epoch", "training_wall_s", "data_recipe", "warm_start_from")
-    return {k: metadata[k] for k in keys if k in metadata}
 
 
 def _dense_rmse(values: dict) -> float:

@@ -15,12 +15,15 @@ history does not. This benchmark measures that headroom directly, independently 
    - ``own+neighbours``: plus the six neighbours highway-env's driver models react to (IDM
      follows the leader; MOBIL weighs the leader and follower in the own and adjacent lanes):
      the nearest vehicle ahead and behind in the own lane and in each adjacent lane, their
-     position and velocity relative to the target at the last, 4th and 2nd history steps.
+     position and velocity relative to the target 0, 1 and 2 s before the last history step.
    - ``own+egcn``: the own features plus the shipped SCALE-Net's interaction embedding H^L of the
      target at every history step — what its EGCN actually passes on to its LSTM.
 
-The gain of ``own+neighbours`` over ``own`` is the (probe-limited) headroom for interaction; the
-gain of ``own+egcn`` over ``own`` is how much of it the paper's EGCN embedding holds.
+The gain of ``own+neighbours`` over ``own`` is a lower bound on the headroom for interaction (what
+this probe recovers, not all there is); the gain of ``own+egcn`` over ``own`` is how much the
+paper's EGCN embedding holds. Caveats: the probes are fitted on training-split residuals of models
+trained on that split; lanes are told apart by lateral offsets in the ego's frame, right on
+highway-v0's straight roads, approximate where the ego's heading departs from the road's.
 
     python benchmarks/interaction_headroom.py --data data/highway-v1
     python benchmarks/interaction_headroom.py --data data/highway-v1 --train-windows 2000 \
@@ -178,6 +181,8 @@ def fit_probe(
             val = float((net(xv) - yv).square().mean())
         if val < best:
             best, best_state = val, {k: v.clone() for k, v in net.state_dict().items()}
+    if best_state is None:
+        raise RuntimeError(f"the probe's validation loss was never finite (last: {val})")
     net.load_state_dict(best_state)
 
     class Probe(nn.Module):

@@ -42,7 +42,7 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
-from scalenet_sim.checkpoint import save_checkpoint
+from scalenet_sim.checkpoint import load_checkpoint, save_checkpoint
 from scalenet_sim.data.rollout import Rollout, load_rollout
 from scalenet_sim.data.windows import MANEUVERS, SceneWindows, extract_scene, scene_windows
 from scalenet_sim.graph import SceneTensors, pad_scenes, scene_tensors, to_frame
@@ -50,6 +50,8 @@ from scalenet_sim.models import MODEL_TYPES, build_model
 
 __all__ = [
     "HORIZONS",
+    "WARM_START_FAMILIES",
+    "WARM_START_FILE",
     "Batch",
     "TrainConfig",
     "WindowDataset",
@@ -117,9 +119,6 @@ class TrainConfig:
             problems.append("decay must be >= 0, batch_size and stride >= 1")
         if self.balance not in ("none", "oversample", "downsample"):
             problems.append(f"balance must be none, oversample or downsample; got {self.balance!r}")
-        for path in self.init_paths():
-            if not Path(path).exists():
-                problems.append(f"init_from {path!r} does not exist (a checkpoint directory)")
         if problems:
             raise ValueError("TrainConfig: " + "; ".join(problems))
 
@@ -335,49 +334,65 @@ def _world() -> tuple[int, int]:
     return 0, 1
 
 
+#: Model types whose weights :func:`warm_start` may carry into each other (same names, same
+#: meaning: SCALE-Net is V-LSTM's encoder-decoder with extra encoder inputs appended).
+WARM_START_FAMILIES = ({"vlstm", "scalenet"}, {"cslstm"})
+
+
 def warm_start(model: torch.nn.Module, source: torch.nn.Module) -> list[str]:
     """Copy ``source``'s weights into ``model`` wherever names and shapes match.
 
     A parameter whose source is narrower only in its last dimension (an LSTM's input weights
     when ``model`` feeds it extra features) gets the source's columns first and zeros in the
-    extra ones. Parameters ``source`` lacks keep their initialisation.
+    extra ones. Parameters ``source`` lacks keep their initialisation. Every shape is checked
+    before anything is copied, so a refused warm start leaves ``model`` untouched.
 
     Returns:
         The names copied (fully or by columns).
 
     Raises:
-        ValueError: a shared name has incompatible shapes, or nothing matches.
+        ValueError: the two model types do not share a meaning for their weights (see
+            :data:`WARM_START_FAMILIES`), a shared name has incompatible shapes, or nothing
+            matches.
     """
+    kinds = (getattr(model, "model_type", None), getattr(source, "model_type", None))
+    if None not in kinds and not any(set(kinds) <= family for family in WARM_START_FAMILIES):
+        raise ValueError(
+            f"warm start: a {kinds[0]} cannot start from a {kinds[1]} checkpoint (their "
+            f"weights do not correspond); compatible: {[sorted(f) for f in WARM_START_FAMILIES]}"
+        )
     target_state = model.state_dict()
-    copied = []
-    with torch.no_grad():
-        for name, value in source.state_dict().items():
-            if name not in target_state:
-                continue
-            target = target_state[name]
-            if target.shape == value.shape:
-                target.copy_(value)
-            elif (
-                target.dim() == value.dim() == 2
-                and target.shape[0] == value.shape[0]
-                and target.shape[1] > value.shape[1]
-            ):
-                target.zero_()
-                target[:, : value.shape[1]] = value
-            else:
-                raise ValueError(
-                    f"warm start: {name} has shape {tuple(value.shape)} in the source and "
-                    f"{tuple(target.shape)} in the model; only equal shapes or extra input "
-                    "columns can be carried over"
-                )
-            copied.append(name)
-    if not copied:
+    plan = []
+    for name, value in source.state_dict().items():
+        if name not in target_state:
+            continue
+        target = target_state[name]
+        widened = (
+            target.dim() == value.dim() == 2
+            and target.shape[0] == value.shape[0]
+            and target.shape[1] > value.shape[1]
+        )
+        if target.shape != value.shape and not widened:
+            raise ValueError(
+                f"warm start: {name} has shape {tuple(value.shape)} in the source and "
+                f"{tuple(target.shape)} in the model; only equal shapes or extra input "
+                "columns can be carried over (are the two model configs the same size?)"
+            )
+        plan.append((name, target, value, widened))
+    if not plan:
         raise ValueError(
             f"warm start: no parameter of the source {type(source).__name__} matches the "
             f"model {type(model).__name__}"
         )
+    with torch.no_grad():
+        for _, target, value, widened in plan:
+            if widened:
+                target.zero_()
+                target[:, : value.shape[1]] = value
+            else:
+                target.copy_(value)
     model.load_state_dict(target_state)
-    return copied
+    return [name for name, *_ in plan]
 
 
 def train(
@@ -404,6 +419,10 @@ def train(
         device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
     out = Path(out)
     state_path = out / "state.pt"
+    sources = [] if resume else config.init_paths()  # a resumed run never reads them again
+    for path in sources:
+        if not Path(path).exists():
+            raise FileNotFoundError(f"init_from {path!r} does not exist (a checkpoint directory)")
     if rank == 0:
         if resume and not state_path.exists():
             raise FileNotFoundError(f"nothing to resume: {state_path} does not exist")
@@ -416,6 +435,10 @@ def train(
         if resume and json.loads(recorded.read_text()) != config.to_dict():
             raise ValueError(f"{recorded} differs from the requested config; cannot resume")
         recorded.write_text(json.dumps(config.to_dict(), indent=2) + "\n")
+        if sources:
+            # What the run started from, recorded now: the sources may be replaced later.
+            provenance = [_source_provenance(Path(path)) for path in sources]
+            (out / WARM_START_FILE).write_text(json.dumps(provenance, indent=2) + "\n")
 
     random.seed(config.seed)
     torch.manual_seed(config.seed)
@@ -430,10 +453,11 @@ def train(
 
     model = build_model(config.model, config.model_config or None)
     if not resume:
-        from scalenet_sim.checkpoint import load_checkpoint
-
         for path in config.init_paths():
-            warm_start(model, load_checkpoint(path)[0])
+            try:
+                warm_start(model, load_checkpoint(path)[0])
+            except ValueError as error:
+                raise ValueError(f"init_from {path}: {error}") from error
     model = model.to(device)
     wrapped: torch.nn.Module = model
     if distributed:
@@ -538,6 +562,36 @@ def train(
         "best_epoch": best_epoch,
         "epochs_done": epoch,
         "wall_s": time.time() - started,
+    }
+
+
+WARM_START_FILE = "warm_start.json"
+"""Written next to ``train_config.json`` by a warm-started run: each source's path, the SHA-256
+of its weights and its own provenance (schedule, data recipe, earlier warm starts)."""
+
+_PROVENANCE_KEYS = (
+    "schedule",
+    "train_config",
+    "epoch",
+    "training_wall_s",
+    "wall_s",
+    "data_recipe",
+    "warm_start_from",
+)
+
+
+def _source_provenance(path: Path) -> dict[str, Any]:
+    import hashlib
+
+    from scalenet_sim.checkpoint import WEIGHTS_FILE
+
+    _, info = load_checkpoint(path)
+    digest = hashlib.sha256((info.path / WEIGHTS_FILE).read_bytes()).hexdigest()
+    metadata = info.metadata or {}
+    return {
+        "path": str(path),
+        "weights_sha256": digest,
+        **{k: metadata[k] for k in _PROVENANCE_KEYS if k in metadata},
     }
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import os
 import subprocess
@@ -16,6 +17,7 @@ import torch
 from scalenet_sim.checkpoint import load_checkpoint
 from scalenet_sim.data import Rollout, save_rollout
 from scalenet_sim.training import (
+    WARM_START_FILE,
     TrainConfig,
     WindowDataset,
     collate,
@@ -169,8 +171,14 @@ def test_warm_start_from_vlstm_makes_scalenet_predict_as_that_vlstm(dataset_dir,
     torch.testing.assert_close(combined.egcn[0].w_gcn, other.egcn[0].w_gcn)
     torch.testing.assert_close(combined.decoder.weight_hh_l0, vlstm.decoder.weight_hh_l0)
     assert not combined.encoder.weight_ih_l0[:, 5:].any()
+    smaller = build_model("vlstm", {"encoder_hidden": 8, "decoder_hidden": 8})
+    before = {k: v.clone() for k, v in smaller.state_dict().items()}
     with pytest.raises(ValueError, match="shape"):
-        warm_start(build_model("vlstm", {"encoder_hidden": 8, "decoder_hidden": 8}), vlstm)
+        warm_start(smaller, vlstm)
+    for key, tensor in smaller.state_dict().items():  # a refused warm start changes nothing
+        torch.testing.assert_close(tensor, before[key], msg=key)
+    with pytest.raises(ValueError, match="cannot start from a vlstm"):
+        warm_start(build_model("cslstm"), vlstm)
     with pytest.raises(ValueError, match="no parameter"):
         warm_start(torch.nn.Linear(2, 2), vlstm)
     # Through the training run: the warm start is where its first epoch starts from.
@@ -187,12 +195,18 @@ def test_warm_start_from_vlstm_makes_scalenet_predict_as_that_vlstm(dataset_dir,
         **common,
     )
     train(config, tmp_path / "run", progress=False)
+    provenance = json.loads((tmp_path / "run" / WARM_START_FILE).read_text())
+    weights = (tmp_path / "vlstm" / "model.safetensors").read_bytes()
+    assert provenance[0]["path"] == str(tmp_path / "vlstm")
+    assert provenance[0]["weights_sha256"] == hashlib.sha256(weights).hexdigest()
     after, _ = load_checkpoint(tmp_path / "run" / "last")
     torch.testing.assert_close(
         after.decoder.weight_hh_l0, vlstm.decoder.weight_hh_l0, atol=1e-6, rtol=0
     )  # a learning rate of 1e-9 cannot move it by more
-    with pytest.raises(ValueError, match=r"init_from .* does not exist"):
-        TrainConfig(init_from=str(tmp_path / "absent"), **common)
+    absent = TrainConfig(init_from=str(tmp_path / "absent"), epochs=(0, 1), **common)
+    with pytest.raises(FileNotFoundError, match=r"init_from .* does not exist"):
+        train(absent, tmp_path / "never", progress=False)
+    assert not (tmp_path / "never").exists()  # refused before anything was written
 
 
 @pytest.mark.slow
