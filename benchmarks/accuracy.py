@@ -87,12 +87,20 @@ def main() -> None:
             )
     if args.ship:
         # Warm starts (train --init-from) recorded their sources when the run began.
-        warm = {
-            model: json.loads((args.runs / model / WARM_START_FILE).read_text())
-            if (args.runs / model / WARM_START_FILE).exists()
-            else []
-            for model in MODELS
-        }
+        warm: dict[str, list] = {}
+        for model in MODELS:
+            if model not in predictors:
+                continue
+            record = args.runs / model / WARM_START_FILE
+            if record.exists():
+                warm[model] = json.loads(record.read_text())
+            elif document["runs"][model]["train_config"].get("init_from"):
+                raise SystemExit(
+                    f"{args.runs / model} was warm-started but has no {WARM_START_FILE} (a run "
+                    "from before it was recorded): its provenance is unknown; retrain it"
+                )
+            else:
+                warm[model] = []
         for model in MODELS:
             if model not in predictors:
                 continue
