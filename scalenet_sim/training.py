@@ -581,12 +581,10 @@ _PROVENANCE_KEYS = (
 
 
 def _source_provenance(path: Path) -> dict[str, Any]:
-    import hashlib
+    from scalenet_sim.checkpoint import CONFIG_FILE
 
-    from scalenet_sim.checkpoint import WEIGHTS_FILE
-
-    _, info = load_checkpoint(path)
-    digest = hashlib.sha256((info.path / WEIGHTS_FILE).read_bytes()).hexdigest()
+    _, info = load_checkpoint(path)  # verifies the weights against the recorded digest
+    digest = json.loads((info.path / CONFIG_FILE).read_text())["weights_sha256"]
     metadata = info.metadata or {}
     return {
         "path": str(path),
