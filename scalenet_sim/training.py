@@ -17,8 +17,8 @@
 - **Warm start** (``init_from``): the run starts from another checkpoint's weights wherever the
   parameter names and shapes match (:func:`warm_start`). From a trained V-LSTM, SCALE-Net gets
   V-LSTM's encoder, decoder and output MLP; the encoder's input columns for the EGCN features
-  start at zero, so the model starts out predicting exactly as that V-LSTM does and training can
-  only add what the interaction features explain. The EGCN starts from its usual initialisation.
+  start at zero, so training begins from that V-LSTM's predictions exactly. The EGCN starts from
+  its usual initialisation unless an earlier source (a trained SCALE-Net) provides it.
 - **Several processes** (``torchrun --nproc_per_node=K``): each process trains on a disjoint
   shard of every epoch's windows; gradients are averaged by ``DistributedDataParallel`` (gloo on
   the CPU, NCCL on GPUs); rank 0 validates, logs and saves.
@@ -423,6 +423,16 @@ def train(
     for path in sources:
         if not Path(path).exists():
             raise FileNotFoundError(f"init_from {path!r} does not exist (a checkpoint directory)")
+    random.seed(config.seed)
+    torch.manual_seed(config.seed)
+    # Built (and warm-started) before anything is written, so a refused warm start leaves no
+    # folder behind; the datasets below draw nothing from torch's generator.
+    model = build_model(config.model, config.model_config or None)
+    for path in sources:
+        try:
+            warm_start(model, load_checkpoint(path)[0])
+        except ValueError as error:
+            raise ValueError(f"init_from {path}: {error}") from error
     if rank == 0:
         if resume and not state_path.exists():
             raise FileNotFoundError(f"nothing to resume: {state_path} does not exist")
@@ -440,8 +450,6 @@ def train(
             provenance = [_source_provenance(Path(path)) for path in sources]
             (out / WARM_START_FILE).write_text(json.dumps(provenance, indent=2) + "\n")
 
-    random.seed(config.seed)
-    torch.manual_seed(config.seed)
     train_set = WindowDataset(
         config.data, "train", config.include_crash, config.stride, config.radius
     )
@@ -451,13 +459,6 @@ def train(
     if config.max_val_windows and len(val_indices) > config.max_val_windows:
         val_indices = np.sort(val_rng.choice(val_indices, config.max_val_windows, replace=False))
 
-    model = build_model(config.model, config.model_config or None)
-    if not resume:
-        for path in config.init_paths():
-            try:
-                warm_start(model, load_checkpoint(path)[0])
-            except ValueError as error:
-                raise ValueError(f"init_from {path}: {error}") from error
     model = model.to(device)
     wrapped: torch.nn.Module = model
     if distributed:

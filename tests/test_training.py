@@ -207,6 +207,12 @@ def test_warm_start_from_vlstm_makes_scalenet_predict_as_that_vlstm(dataset_dir,
     with pytest.raises(FileNotFoundError, match=r"init_from .* does not exist"):
         train(absent, tmp_path / "never", progress=False)
     assert not (tmp_path / "never").exists()  # refused before anything was written
+    cslstm_source = tmp_path / "cslstm"
+    save_checkpoint(build_model("cslstm"), cslstm_source)
+    mismatched = TrainConfig(init_from=str(cslstm_source), epochs=(0, 1), **common)
+    with pytest.raises(ValueError, match=r"init_from .*cslstm: warm start: a scalenet cannot"):
+        train(mismatched, tmp_path / "never", progress=False)
+    assert not (tmp_path / "never").exists()
 
 
 @pytest.mark.slow
