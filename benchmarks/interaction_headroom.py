@@ -45,7 +45,7 @@ from torch import nn
 
 from scalenet_sim.checkpoint import load_checkpoint
 from scalenet_sim.predictors import SHIPPED_CHECKPOINTS
-from scalenet_sim.training import WindowDataset, collate
+from scalenet_sim.training import HORIZONS, WindowDataset, collate
 
 ROOT = Path(__file__).resolve().parent
 LANE_WIDTH = 4.0  # highway-env StraightLane.DEFAULT_WIDTH
@@ -197,7 +197,7 @@ def rmse(error: np.ndarray, mask: np.ndarray | None = None) -> dict[str, float]:
     if mask is not None:
         error = error[mask]
     dist2 = (error.reshape(len(error), 8, 2) ** 2).sum(-1)
-    return {f"{k // 2 + 1}s": float(np.sqrt(dist2[:, k].mean())) for k in (1, 3, 5, 7)}
+    return {f"{h:g}s": float(np.sqrt(dist2[:, k].mean())) for h, k in HORIZONS.items()}
 
 
 def main() -> None:

@@ -428,9 +428,10 @@ def train(
     # Built (and warm-started) before anything is written, so a refused warm start leaves no
     # folder behind; the datasets below draw nothing from torch's generator.
     model = build_model(config.model, config.model_config or None)
-    for path in sources:
+    loaded = [load_checkpoint(path) for path in sources]
+    for path, (network, _) in zip(sources, loaded, strict=True):
         try:
-            warm_start(model, load_checkpoint(path)[0])
+            warm_start(model, network)
         except ValueError as error:
             raise ValueError(f"init_from {path}: {error}") from error
     if rank == 0:
@@ -447,7 +448,10 @@ def train(
         recorded.write_text(json.dumps(config.to_dict(), indent=2) + "\n")
         if sources:
             # What the run started from, recorded now: the sources may be replaced later.
-            provenance = [_source_provenance(Path(path)) for path in sources]
+            provenance = [
+                _source_provenance(path, info)
+                for path, (_, info) in zip(sources, loaded, strict=True)
+            ]
             (out / WARM_START_FILE).write_text(json.dumps(provenance, indent=2) + "\n")
 
     train_set = WindowDataset(
@@ -581,10 +585,10 @@ _PROVENANCE_KEYS = (
 )
 
 
-def _source_provenance(path: Path) -> dict[str, Any]:
+def _source_provenance(path: str, info: Any) -> dict[str, Any]:
     from scalenet_sim.checkpoint import CONFIG_FILE
 
-    _, info = load_checkpoint(path)  # verifies the weights against the recorded digest
+    # load_checkpoint verified the weights against this recorded digest
     digest = json.loads((info.path / CONFIG_FILE).read_text())["weights_sha256"]
     metadata = info.metadata or {}
     return {
