@@ -36,7 +36,8 @@ class VehicleHistory:
     """Frames of every vehicle over the last ``horizon`` seconds.
 
     Args:
-        steps: grid points returned by :meth:`grid` (8: now and 3.5 s back).
+        steps: grid points returned by :meth:`grid` (default 8: now and 3.5 s back; the wrapper
+            passes its predictor's ``history_steps``).
         dt: grid spacing [s].
         max_gap: longest gap between two frames of a vehicle that may be interpolated [s].
     """

@@ -4,8 +4,9 @@ At every reset and step the wrapper
 
 1. records every vehicle at every *simulation frame* (a hook on the road's ``step``), so the
    history is right whatever the policy and simulation frequencies (:mod:`envs.history`);
-2. takes the vehicles within ``radius`` of the ego now, samples their last 3.5 s on the 0.5 s grid,
-   builds the scene graph (eqs. 1–5) and runs the predictor once for all of them;
+2. takes the vehicles within ``radius`` of the ego now, samples their last T steps on the
+   predictor's grid (3.5 s at 0.5 s for the shipped predictors), builds the scene graph
+   (eqs. 1–5) and runs the predictor once for all of them;
 3. returns a ``gymnasium.spaces.Dict`` observation (ego in slot 0, the ``max_vehicles`` nearest
    others in slots 1..M, every array in the ego frame *now*):
 
@@ -16,14 +17,16 @@ At every reset and step the wrapper
    ``nodes``            [M+1, 5] f32     X (eq. 1) now: x, y [m], vx, vy [m/s], heading [rad]
    ``edges``            [M+1, M+1, 4]    Ê now, row-normalised over *every* vehicle in range
    ``node_mask``        [M+1] int8       slot holds a vehicle
-   ``history``          [8, M+1, 5] f32  the slots over the last 3.5 s (0.5 s grid)
-   ``history_mask``     [8, M+1] int8    observed then
-   ``predictions``      [M, 8, 2] f32    slot 1..M's predicted positions at +0.5 … +4.0 s [m]
+   ``history``          [T, M+1, 5] f32  the slots over the last (T − 1)·dt s (3.5 s)
+   ``history_mask``     [T, M+1] int8    observed then
+   ``predictions``      [M, F, 2] f32    slot 1..M's predicted positions at +dt … +F·dt [m]
    ``prediction_mask``  [M] int8         slot has a prediction
    ==================== ================ =====================================================
 
-   Values are clipped to the declared bounds (positions ±(radius + 320) m, velocities ±80 m/s,
-   headings ±π), so the observation always lies in its space.
+   T, F and dt are the predictor's ``history_steps``, ``future_steps`` and ``dt`` (8, 8 and
+   0.5 s for the shipped checkpoints and the oracle). Values are clipped to the declared bounds
+   (positions ±(radius + 320) m, velocities ±80 m/s, headings ±π), so the observation always lies
+   in its space.
 
 ``info`` gains ``prediction_ms`` (wall time of the predictor call), ``history_ms`` (recording
 frames and sampling the grid) and ``graph_ms`` (building the graph), ``vehicles_in_range``,
@@ -124,12 +127,19 @@ class ScaleNetObservation(gym.Wrapper):
         self.max_vehicles = max_vehicles
         self.radius = float(radius)
         self.oracle = isinstance(predictor, str) and predictor == ORACLE
-        self.scene_builder = ConstantVelocityPredictor(radius=self.radius)
         self.predictor = None if self.oracle else load_predictor(predictor, radius=self.radius)
-        model = self.predictor or self.scene_builder
+        model = self.predictor or ConstantVelocityPredictor(radius=self.radius)
         self.history_steps = model.history_steps
         self.future_steps = model.future_steps
         self.dt = model.dt
+        # Builds the scenes the predictor reads, so on the predictor's own time grid (a
+        # checkpoint may have been trained with T ≠ 8).
+        self.scene_builder = ConstantVelocityPredictor(
+            radius=self.radius,
+            history_steps=self.history_steps,
+            future_steps=self.future_steps,
+            dt=self.dt,
+        )
         self.history = VehicleHistory(steps=self.history_steps, dt=self.dt)
         self._last_action: Any = None
         self._history_ms = 0.0

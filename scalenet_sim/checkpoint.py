@@ -11,9 +11,17 @@
     }
 
 Loading never executes code from the files (safetensors holds only tensors, JSON only data), and
-checks, in order: the JSON parses; the format and version are ours; the model type and every
-config field are known; the weights' SHA-256 matches; every tensor name and shape matches the
-model. Any failure raises :class:`CheckpointError` naming the file and the field at fault.
+checks, in order: the JSON parses, with no ``NaN`` / ``Infinity`` literal outside ``metadata``; the
+format and version are ours; the model type and every config field are known, of the right type,
+finite and within the sane ranges of :mod:`scalenet_sim.models.common` (widths, steps, dt,
+scales); the weights' SHA-256 matches; every tensor name and shape matches the model; every
+floating tensor is finite (and batch-norm variances are ≥ 0). The model is first built on
+PyTorch's ``meta`` device (no memory), and only built for real once the weights file matches it,
+so an absurd config never allocates. Any failure raises :class:`CheckpointError` naming the file
+and the field or tensor at fault: a checkpoint that loads computes numbers, not NaN.
+
+A SHA-256 match only says the weights file is the one that was saved, not that it is sound: a
+run that diverged saves NaN weights with an honest digest, hence the finiteness check.
 """
 
 from __future__ import annotations
@@ -123,6 +131,74 @@ def save_checkpoint(
     return directory
 
 
+class _NonFiniteLiteral(float):
+    """A ``NaN`` / ``Infinity`` / ``-Infinity`` literal of ``config.json``, kept by name.
+
+    Python's json module accepts these literals (strict JSON does not); remembering them lets the
+    loader refuse them by field.
+    """
+
+    literal: str
+
+    def __new__(cls, literal: str) -> _NonFiniteLiteral:
+        value = super().__new__(cls, float(literal.replace("Infinity", "inf")))
+        value.literal = literal
+        return value
+
+
+def _non_finite_literals(value: Any, where: str) -> list[tuple[str, str]]:
+    """``(dotted field, literal)`` of every non-finite literal inside ``value``."""
+    if isinstance(value, _NonFiniteLiteral):
+        return [(where, value.literal)]
+    if isinstance(value, dict):
+        items = value.items()
+    elif isinstance(value, list):
+        items = ((f"[{i}]", v) for i, v in enumerate(value))
+    else:
+        return []
+    found = []
+    for key, item in items:
+        name = f"{where}{key}" if key.startswith("[") or not where else f"{where}.{key}"
+        found.extend(_non_finite_literals(item, name))
+    return found
+
+
+def _plain(value: Any) -> Any:
+    """``value`` with every :class:`_NonFiniteLiteral` turned back into a plain float."""
+    if isinstance(value, _NonFiniteLiteral):
+        return float(value)
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_plain(v) for v in value]
+    return value
+
+
+def _parse_config(config_path: Path) -> dict[str, Any]:
+    """Parse ``config.json``; refuse NaN / ±Infinity literals anywhere but under ``metadata``.
+
+    ``metadata`` is provenance, written by ``json.dumps`` from whatever training recorded (a
+    diverged run's NaN validation loss is a fact worth keeping), and never enters the model; the
+    model config and the file fields must be finite.
+    """
+    try:
+        document = json.loads(config_path.read_text(), parse_constant=_NonFiniteLiteral)
+    except (UnicodeDecodeError, ValueError, RecursionError) as error:
+        # ValueError covers json.JSONDecodeError and integers too long to convert.
+        raise CheckpointError(f"{config_path}: not valid JSON ({error})") from None
+    if not isinstance(document, dict):
+        return document
+    outside = {k: v for k, v in document.items() if k != "metadata"}
+    bad = _non_finite_literals(outside, "")
+    if bad:
+        name, literal = bad[0]
+        raise CheckpointError(
+            f"{config_path}: field {name!r} is {literal}; every value outside 'metadata' must be "
+            "a finite number (a non-finite config value loads and then predicts NaN or inf)"
+        )
+    return _plain(document)
+
+
 def _resolve(path: str | os.PathLike[str]) -> Path:
     path = Path(path)
     if path.is_file() and path.name in (CONFIG_FILE, WEIGHTS_FILE):
@@ -137,14 +213,16 @@ def _resolve(path: str | os.PathLike[str]) -> Path:
 
 def read_checkpoint_info(path: str | os.PathLike[str]) -> CheckpointInfo:
     """Read and check a checkpoint's ``config.json`` without loading the weights."""
+    return _read_config(path)[0]
+
+
+def _read_config(path: str | os.PathLike[str]) -> tuple[CheckpointInfo, dict[str, Any]]:
+    """The checked :class:`CheckpointInfo` of a checkpoint and its whole parsed ``config.json``."""
     directory = _resolve(path)
     config_path = directory / CONFIG_FILE
     if not config_path.is_file():
         raise CheckpointError(f"{config_path}: missing (a checkpoint needs {CONFIG_FILE})")
-    try:
-        document = json.loads(config_path.read_text())
-    except (UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise CheckpointError(f"{config_path}: not valid JSON ({error})") from None
+    document = _parse_config(config_path)
     if not isinstance(document, dict) or document.get("format") != FORMAT:
         found = document.get("format") if isinstance(document, dict) else type(document).__name__
         raise CheckpointError(
@@ -176,13 +254,49 @@ def read_checkpoint_info(path: str | os.PathLike[str]) -> CheckpointInfo:
         )
     if not isinstance(document.get("weights_sha256"), str):
         raise CheckpointError(f"{config_path}: field 'weights_sha256' is missing or not a string")
-    return CheckpointInfo(
+    info = CheckpointInfo(
         path=directory,
         model_type=model_type,
         model_config=model_config,
         metadata=metadata,
         package_version=document.get("package_version"),
     )
+    return info, document
+
+
+def _check_values(tensors: dict[str, torch.Tensor], order: list[str], weights_path: Path) -> None:
+    """Refuse non-finite floating tensors and negative batch-norm variances, naming the first.
+
+    Args:
+        tensors: the loaded tensors.
+        order: their names in the model's order (the first bad one in it is named).
+        weights_path: the file, for the message.
+    """
+    bad = []
+    for name in order:
+        tensor = tensors[name]
+        if tensor.is_floating_point() or tensor.is_complex():
+            finite = torch.isfinite(tensor)
+            if not bool(finite.all()):
+                bad.append((name, int((~finite).sum()), tensor.numel()))
+    if bad:
+        name, count, total = bad[0]
+        others = ""
+        if len(bad) > 1:
+            others = f"; {len(bad) - 1} more tensor(s) too, e.g. {[b[0] for b in bad[1:4]]}"
+        raise CheckpointError(
+            f"{weights_path}: tensor {name!r} holds {count} non-finite value(s) (NaN or ±inf) of "
+            f"{total}{others}; every weight must be finite — the checkpoint was saved from a "
+            "diverged run or damaged (its SHA-256 only proves it is the file that was saved)"
+        )
+    for name in order:
+        # BatchNorm divides by sqrt(running_var + eps): a negative variance gives NaN.
+        if name.endswith("running_var") and bool((tensors[name] < 0).any()):
+            low = float(tensors[name].min())
+            raise CheckpointError(
+                f"{weights_path}: tensor {name!r} is a batch-norm variance but holds negative "
+                f"values (min {low:g}); expected every entry >= 0"
+            )
 
 
 def load_checkpoint(
@@ -196,15 +310,18 @@ def load_checkpoint(
     Raises:
         CheckpointError: naming the file and the field when anything does not match.
     """
-    info = read_checkpoint_info(path)
+    info, document = _read_config(path)
     config_path = info.path / CONFIG_FILE
-    document = json.loads(config_path.read_text())
     cls = MODEL_TYPES[info.model_type]
     try:
+        # Type, finiteness and range of every field (the bounds of scalenet_sim.models.common):
+        # checked before any model exists.
         config = cls.config_class.from_dict(
             info.model_config, source=f"{config_path} model_config", complete=True
         )
-        model = cls(config)  # type: ignore[call-arg]
+        # The expected tensors, from a model on the meta device: shapes only, no memory.
+        with torch.device("meta"):
+            skeleton = cls(config)  # type: ignore[call-arg]
     except (ValueError, TypeError) as error:
         raise CheckpointError(str(error)) from None
     weights_path = info.path / str(document.get("weights_file", WEIGHTS_FILE))
@@ -221,7 +338,7 @@ def load_checkpoint(
         raise CheckpointError(
             f"{weights_path}: not a readable safetensors file ({error})"
         ) from None
-    expected = model.state_dict()
+    expected = skeleton.state_dict()
     missing = sorted(set(expected) - set(tensors))
     unexpected = sorted(set(tensors) - set(expected))
     if missing or unexpected:
@@ -235,5 +352,8 @@ def load_checkpoint(
                 f"{weights_path}: tensor {name!r} has shape {tuple(tensor.shape)} {tensor.dtype}, "
                 f"the config implies {tuple(expected[name].shape)} {expected[name].dtype}"
             )
+    _check_values(tensors, list(expected), weights_path)
+    # Built for real only now: its tensors are exactly those of the (existing, checked) file.
+    model = cls(config)  # type: ignore[call-arg]
     model.load_state_dict(tensors, strict=True)
     return model.to(device).eval(), info

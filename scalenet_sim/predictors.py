@@ -23,6 +23,7 @@ steps (the graph of a step holds whoever was observed then).
 from __future__ import annotations
 
 import inspect
+import numbers
 import os
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
@@ -36,7 +37,7 @@ import torch
 from scalenet_sim.checkpoint import CheckpointInfo, load_checkpoint
 from scalenet_sim.graph import SceneTensors, _as_batch, check_radius, scene_tensors
 from scalenet_sim.models import MODEL_TYPES, TrajectoryModel, build_model
-from scalenet_sim.models.common import constant_velocity
+from scalenet_sim.models.common import MAX_DT, MAX_STEPS, constant_velocity
 
 __all__ = [
     "INT8_FLOAT_LAYERS",
@@ -165,9 +166,38 @@ class Predictor(ABC):
 
 
 class ConstantVelocityPredictor(Predictor):
-    """Every vehicle keeps its last velocity: ``p(t + k·dt) = p(t) + v(t) · k·dt``."""
+    """Every vehicle keeps its last velocity: ``p(t + k·dt) = p(t) + v(t) · k·dt``.
+
+    Args:
+        radius: sensing radius [m].
+        history_steps: T, the history steps it takes (only the last one is used; T fixes the
+            scene shape, e.g. when the wrapper builds scenes for a learned predictor with T ≠ 8).
+        future_steps: predicted steps.
+        dt: time between steps [s].
+    """
 
     name = "cv"
+
+    def __init__(
+        self,
+        radius: float = 50.0,
+        *,
+        history_steps: int = Predictor.history_steps,
+        future_steps: int = Predictor.future_steps,
+        dt: float = Predictor.dt,
+    ) -> None:
+        super().__init__(radius)
+        # numbers.*: the wrapper passes on another predictor's attributes, maybe numpy scalars.
+        for label, steps in (("history_steps", history_steps), ("future_steps", future_steps)):
+            integral = isinstance(steps, numbers.Integral) and not isinstance(steps, bool)
+            if not integral or not 1 <= steps <= MAX_STEPS:
+                raise ValueError(f"{label} must be an integer in [1, {MAX_STEPS}]; got {steps!r}")
+        # Written so that NaN fails too.
+        if isinstance(dt, bool) or not isinstance(dt, numbers.Real) or not 0 < dt <= MAX_DT:
+            raise ValueError(f"dt must be a number in (0, {MAX_DT:g}] s; got {dt!r}")
+        self.history_steps = int(history_steps)
+        self.future_steps = int(future_steps)
+        self.dt = float(dt)
 
     def predict_tensors(self, scene: SceneTensors) -> torch.Tensor:
         """Extrapolate every target's last state."""

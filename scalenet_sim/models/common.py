@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import math
 import typing
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -30,6 +31,11 @@ from torch.nn.utils.rnn import pack_padded_sequence
 from scalenet_sim.graph import SceneTensors
 
 __all__ = [
+    "MAX_DEPTH",
+    "MAX_DT",
+    "MAX_STEPS",
+    "MAX_WIDTH",
+    "SCALE_RANGE",
     "Histories",
     "TrajectoryConfig",
     "TrajectoryModel",
@@ -42,6 +48,29 @@ __all__ = [
 
 OutputMode = Literal["residual_cv", "position"]
 Activation = Literal["relu", "tanh", "none"]
+
+# Sane ranges of the config fields. A config comes from a checkpoint's config.json as often as
+# from code, and a value outside these ranges is a damaged or hand-edited file, not research: it
+# is refused by name before any model is built, so it can neither allocate a gigantic model nor
+# load and then compute NaN. The bounds are generous — well above anything in the paper or the
+# sweeps — and can be raised here if a study needs more.
+
+MAX_WIDTH = 4096
+"""Largest layer width (LSTM state, embedding, MLP, EGCN and convolution sizes). The paper uses
+256; a 4096-wide LSTM already has 134 M weights (0.5 GiB in fp32), beyond any per-vehicle
+predictor that must run at every policy step."""
+MAX_DEPTH = 64
+"""Most entries of a per-layer size tuple (``mlp_hidden``, ``gcn_features``, …); the paper uses
+one MLP layer and three EGCN layers."""
+MAX_STEPS = 256
+"""Most history or future steps: 128 s at 0.5 s, far past highway-env's episodes and the 3.5 s /
+4 s of the paper."""
+MAX_DT = 10.0
+"""Largest time between frames [s]; the paper's grid is 0.5 s. ``dt`` must also be > 0."""
+SCALE_RANGE = (1e-4, 1e4)
+"""Allowed input scales (``position_scale``, ``velocity_scale``): the default 0.1 maps 100 m to 10;
+1e-4 maps 10 km to 1, 1e4 maps 0.1 mm to 1. Outside this range the inputs vanish or overflow
+(positions are divided by the scale again on the way out)."""
 
 
 @dataclass(frozen=True)
@@ -65,9 +94,14 @@ class TrajectoryConfig:
 
     def __post_init__(self) -> None:
         for name in ("history_steps", "future_steps"):
-            require_field(self, name, getattr(self, name) >= 1, "a positive integer")
-        for name in ("dt", "position_scale", "velocity_scale"):
-            require_field(self, name, getattr(self, name) > 0, "a positive number")
+            require_int_range(self, name, 1, MAX_STEPS, "MAX_STEPS")
+        # Written so that NaN fails too (every comparison with NaN is False).
+        require_field(self, "dt", 0 < self.dt <= MAX_DT, f"a number in (0, {MAX_DT:g}] s")
+        low, high = SCALE_RANGE
+        for name in ("position_scale", "velocity_scale"):
+            require_field(
+                self, name, low <= getattr(self, name) <= high, f"a number in [{low:g}, {high:g}]"
+            )
         self._check_choice("output")
 
     def _check_choice(self, name: str) -> None:
@@ -133,6 +167,9 @@ def _check_scalar(value: Any, hint: Any, where: str, each: bool = False) -> None
     elif hint is float:
         ok = isinstance(value, int | float) and not isinstance(value, bool)
         expected = "a number"
+        if ok and not math.isfinite(value):
+            # NaN and ±inf pass every type check and then poison every prediction.
+            ok, expected = False, "a finite number (not NaN or ±inf)"
     elif typing.get_origin(hint) is Literal:
         ok, expected = value in typing.get_args(hint), f"one of {list(typing.get_args(hint))}"
     else:  # pragma: no cover - every config field has one of the hints above
@@ -143,10 +180,50 @@ def _check_scalar(value: Any, hint: Any, where: str, each: bool = False) -> None
 
 
 def require_field(config: object, name: str, ok: bool, expected: str) -> None:
+    """Raise ``ValueError("<Config>.<name> must be <expected>; got <value>")`` unless ``ok``."""
     if not ok:
         raise ValueError(
             f"{type(config).__name__}.{name} must be {expected}; got {getattr(config, name)!r}"
         )
+
+
+def require_int_range(config: object, name: str, low: int, high: int, bound: str = "") -> None:
+    """Require the int field ``name`` of ``config`` to lie in ``[low, high]``.
+
+    Args:
+        config: the config dataclass.
+        name: the field.
+        low: smallest allowed value.
+        high: largest allowed value.
+        bound: the module constant that sets ``high``, named in the error message.
+    """
+    why = f" ({bound} in scalenet_sim.models.common)" if bound else ""
+    require_field(
+        config, name, low <= getattr(config, name) <= high, f"an integer in [{low}, {high}]{why}"
+    )
+
+
+def require_sizes(config: object, name: str, min_length: int = 0) -> None:
+    """Require the tuple field ``name`` to hold layer sizes, each in ``[1, MAX_WIDTH]``.
+
+    Args:
+        config: the config dataclass.
+        name: the field.
+        min_length: fewest sizes; the most is :data:`MAX_DEPTH`.
+    """
+    sizes = getattr(config, name)
+    require_field(
+        config,
+        name,
+        min_length <= len(sizes) <= MAX_DEPTH,
+        f"{min_length} to {MAX_DEPTH} sizes (MAX_DEPTH in scalenet_sim.models.common)",
+    )
+    require_field(
+        config,
+        name,
+        all(1 <= size <= MAX_WIDTH for size in sizes),
+        f"integers in [1, {MAX_WIDTH}] (MAX_WIDTH in scalenet_sim.models.common)",
+    )
 
 
 @dataclass(frozen=True)

@@ -21,17 +21,25 @@ from torch import nn
 
 from scalenet_sim.graph import SceneTensors
 from scalenet_sim.models.common import (
+    MAX_WIDTH,
     Histories,
     TrajectoryConfig,
     TrajectoryModel,
     gather_histories,
     lstm_flops,
     require_field,
+    require_int_range,
     run_encoder,
     scale_states,
 )
 
 __all__ = ["CSLSTM", "CSLSTMConfig"]
+
+MAX_GRID_CELLS = 256
+"""Most social-tensor cells along either axis: 256 × 4.572 m ≈ 1.2 km longitudinally, far beyond
+any sensing radius (the paper's grid is 13 × 3). The tensor has ``M · C · lon · lat`` entries."""
+MAX_CELL_SIZE = 100.0
+"""Largest grid cell side [m] (the paper's is 4.572 m × one 4 m lane)."""
 
 
 @dataclass(frozen=True)
@@ -56,21 +64,28 @@ class CSLSTMConfig(TrajectoryConfig):
     def __post_init__(self) -> None:
         super().__post_init__()
         for name in ("embedding", "encoder_hidden", "dynamics", "decoder_hidden"):
-            require_field(self, name, getattr(self, name) >= 1, "a positive integer")
+            require_int_range(self, name, 1, MAX_WIDTH, "MAX_WIDTH")
         require_field(
             self,
             "grid",
-            len(self.grid) == 2 and self.grid[0] >= 5 and self.grid[1] >= 3,
-            "(longitudinal >= 5, lateral >= 3) cells",
+            len(self.grid) == 2
+            and 5 <= self.grid[0] <= MAX_GRID_CELLS
+            and 3 <= self.grid[1] <= MAX_GRID_CELLS,
+            f"(longitudinal in [5, {MAX_GRID_CELLS}], lateral in [3, {MAX_GRID_CELLS}]) cells "
+            "(MAX_GRID_CELLS in scalenet_sim.models.cslstm)",
         )
+        # Written so that NaN fails too (every comparison with NaN is False).
         require_field(
-            self, "cell_size", len(self.cell_size) == 2 and min(self.cell_size) > 0, "two sizes > 0"
+            self,
+            "cell_size",
+            len(self.cell_size) == 2 and all(0 < c <= MAX_CELL_SIZE for c in self.cell_size),
+            f"two sizes in (0, {MAX_CELL_SIZE:g}] m",
         )
         require_field(
             self,
             "conv_channels",
-            len(self.conv_channels) == 2 and min(self.conv_channels) >= 1,
-            "two positive channel counts",
+            len(self.conv_channels) == 2 and all(1 <= c <= MAX_WIDTH for c in self.conv_channels),
+            f"two channel counts in [1, {MAX_WIDTH}] (MAX_WIDTH in scalenet_sim.models.common)",
         )
 
 

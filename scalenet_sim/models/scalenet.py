@@ -10,6 +10,7 @@ from torch import nn
 
 from scalenet_sim.graph import EdgeNormalization, SceneTensors, normalize_edges
 from scalenet_sim.models.common import (
+    MAX_WIDTH,
     Activation,
     Histories,
     TrajectoryConfig,
@@ -19,6 +20,8 @@ from scalenet_sim.models.common import (
     make_mlp,
     mlp_flops,
     require_field,
+    require_int_range,
+    require_sizes,
     run_encoder,
     scale_states,
 )
@@ -50,8 +53,8 @@ class VLSTMConfig(TrajectoryConfig):
     def __post_init__(self) -> None:
         super().__post_init__()
         for name in ("encoder_hidden", "decoder_hidden"):
-            require_field(self, name, getattr(self, name) >= 1, "a positive integer")
-        require_field(self, "mlp_hidden", all(h >= 1 for h in self.mlp_hidden), "positive integers")
+            require_int_range(self, name, 1, MAX_WIDTH, "MAX_WIDTH")
+        require_sizes(self, "mlp_hidden")
         self._check_choice("decoder_input")
         self._check_choice("decoder_activation")
 
@@ -76,14 +79,17 @@ class ScaleNetConfig(VLSTMConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        require_field(self, "gcn_features", len(self.gcn_features) >= 1, "at least one layer size")
+        require_sizes(self, "gcn_features", min_length=1)
         require_field(
             self,
             "attention_filters",
             len(self.attention_filters) == len(self.gcn_features),
             f"one value per EGCN layer ({len(self.gcn_features)})",
         )
-        require_field(self, "attention_guard", self.attention_guard >= 0, "a number >= 0")
+        require_sizes(self, "attention_filters", min_length=1)
+        # |Ã| ≤ 1 / guard (see normalize_attention): a floor above the row's absolute sum only
+        # shrinks every attention, so 1 is the largest meaningful value. Also refuses NaN.
+        require_field(self, "attention_guard", 0 <= self.attention_guard <= 1, "a number in [0, 1]")
         self._check_choice("edge_normalization")
 
 
