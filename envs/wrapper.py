@@ -51,6 +51,7 @@ import torch
 from gymnasium import spaces
 
 from envs.history import VehicleHistory
+from envs.registration import fit_simulation_frequency
 from scalenet_sim.graph import normalize_edges, positions_to_frame
 from scalenet_sim.predictors import ConstantVelocityPredictor, Predictor, load_predictor
 
@@ -199,7 +200,15 @@ class ScaleNetObservation(gym.Wrapper):
         road.step = step
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
-        """Reset the env and the history, and observe."""
+        """Reset the env and the history, and observe.
+
+        Raises:
+            ValueError: the env's config (perhaps changed by ``configure`` since it was made)
+                gives policy steps that are not a whole number of simulation frames ≥ 1 — a
+                frozen or mis-timed world (:func:`envs.registration.fit_simulation_frequency`).
+        """
+        config = self.env.unwrapped.config
+        fit_simulation_frequency(config, user=config)  # refuses; never changes the config here
         obs, info = self.env.reset(seed=seed, options=options)
         self.history.reset()
         self._hook_road()

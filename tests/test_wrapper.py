@@ -122,10 +122,12 @@ def test_history_on_the_grid_equals_the_recorded_truth(policy_frequency: int) ->
 
 @pytest.mark.slow
 def test_history_interpolates_when_frames_miss_the_grid() -> None:
-    env = _env(policy_frequency=2, simulation_frequency=15)  # steps of 7/15 s
+    # Frames every 1/15 s: the 0.5 s grid falls between frames (0.5 s = 7.5 frames). (A 2 Hz
+    # policy on it, 7 frames per 0.5 s step, is refused: see tests/test_registration.py.)
+    env = _env(policy_frequency=3, simulation_frequency=15)  # steps of 5/15 s
     env.reset(seed=1)
     truth = _install_truth(env)
-    for _ in range(10):
+    for _ in range(15):
         env.step(1)
     wrapper = _wrapper(env)
     ego = wrapper.history.vehicle_id(env.unwrapped.vehicle)
@@ -298,7 +300,7 @@ def test_random_density_refuses_what_highway_env_cannot_honour() -> None:
 
 
 def test_every_scenario_is_registered_with_a_string_entry_point() -> None:
-    from envs.registration import SCENARIO_IDS
+    from envs.registration import REFUSED, SCENARIO_IDS
 
     for base_id in SCENARIO_IDS:
         spec = gym.spec(f"scalenet_sim/{base_id}")
@@ -306,13 +308,16 @@ def test_every_scenario_is_registered_with_a_string_entry_point() -> None:
     assert isinstance(gym.spec("scalenet_sim/highway-random-density-v0").entry_point, str)
     import highway_env  # noqa: F401
 
-    excluded = ("multi-agent", "parking", "lane-keeping")
-    driving = {
-        k
-        for k, spec in gym.registry.items()
-        if str(spec.entry_point).startswith("highway_env") and not any(x in k for x in excluded)
+    # Every id the installed highway-env registers is wrapped or refused with a reason, and the
+    # refused ones are exactly the multi-agent and traffic-free scenarios.
+    registered = {
+        k for k, spec in gym.registry.items() if str(spec.entry_point).startswith("highway_env")
     }
-    assert driving == set(SCENARIO_IDS)
+    assert set(SCENARIO_IDS) | set(REFUSED) == registered
+    assert not set(SCENARIO_IDS) & set(REFUSED)
+    excluded = ("multi-agent", "parking", "lane-keeping", "random-road")
+    assert {k for k in registered if any(x in k for x in excluded)} == set(REFUSED)
+    assert all(isinstance(r, str) and len(r) > 20 for r in REFUSED.values())
 
 
 @pytest.mark.slow

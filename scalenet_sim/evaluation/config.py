@@ -67,8 +67,18 @@ def normalize_env_id(env_id: str) -> str:
         short = short.split(":", 1)[1]
     if short.startswith(f"{NAMESPACE}/"):
         short = short[len(NAMESPACE) + 1 :]
+    from envs.registration import REFUSED
+
+    if short in REFUSED:
+        raise ValueError(
+            f"env {env_id!r} is not wrapped: highway-env's {short} is {REFUSED[short]}"
+        )
     if f"{NAMESPACE}/{short}" not in gym.registry:
-        known = sorted(k[len(NAMESPACE) + 1 :] for k in gym.registry if k.startswith(NAMESPACE))
+        known = sorted(
+            k[len(NAMESPACE) + 1 :]
+            for k in gym.registry
+            if k.startswith(f"{NAMESPACE}/") and k[len(NAMESPACE) + 1 :] not in REFUSED
+        )
         raise ValueError(
             f"no env {env_id!r}: the evaluator runs the registered {NAMESPACE}/<id> envs, "
             f"one of {', '.join(known)}"
@@ -149,6 +159,8 @@ class EpisodeTask:
     """Hash of the sweep config, recorded in the row."""
     video: bool = False
     """Record a GIF of this episode with the predictions drawn."""
+    timeout_s: float | None = None
+    """[s] wall-clock limit of the episode: past it, its worker is killed and the row fails."""
 
     @property
     def key(self) -> tuple[str, str, str, int]:
@@ -169,7 +181,18 @@ _FIELD_DOCS = {
     "hard_brake": "[m/s^2] threshold of hard_brakes",
     "time_cap": "[s] cap of TTC and time headway",
     "videos": "episode indices recorded as GIFs in every cell",
+    "episode_timeout": "[s] wall-clock limit per episode (default: from the episode duration)",
 }
+
+#: The default per-episode wall-clock limit: this many seconds per simulated second, and at
+#: least MIN_EPISODE_TIMEOUT. The slowest episodes measured on this project's 2-core machines
+#: ran at about 4 s per simulated second (the oracle planner at density 2.5: 173 s for a 40 s
+#: episode), so the default leaves a margin of about 5x before calling an episode blocked.
+TIMEOUT_PER_SIMULATED_S = 20.0
+MIN_EPISODE_TIMEOUT = 300.0  # [s]
+_FALLBACK_DURATION = 60.0  # [s] simulated, for a scenario without a duration setting
+#: Fields that decide nothing about an episode's result and so are not part of the config hash.
+_UNHASHED = ("name", "episode_timeout")
 
 
 @dataclass(frozen=True)
@@ -212,6 +235,10 @@ class SweepConfig:
     """Episode indices recorded as GIFs (predictions drawn) in every cell."""
     name: str = "sweep"
     """A label for the sweep (output folder names, report title); not part of the hash."""
+    episode_timeout: float | None = None
+    """[s] wall-clock limit of one episode; past it the episode's worker is killed and its row
+    fails (rerun it with ``--retry-failed``). None: ``max(MIN_EPISODE_TIMEOUT,
+    TIMEOUT_PER_SIMULATED_S × the episode's simulated duration)``. Not part of the hash."""
 
     def __post_init__(self) -> None:
         problems: list[str] = []
@@ -290,6 +317,19 @@ class SweepConfig:
         if any(isinstance(v, bool) or not isinstance(v, int) or v < 0 for v in videos):
             problems.append(f"videos must be episode indices (integers >= 0); got {list(videos)}")
         object.__setattr__(self, "videos", videos)
+        timeout = self.episode_timeout
+        if timeout is not None:
+            if (
+                isinstance(timeout, bool)
+                or not isinstance(timeout, int | float)
+                or not math.isfinite(timeout)
+                or timeout <= 0
+            ):
+                problems.append(
+                    f"episode_timeout must be a positive number of seconds; got {timeout!r}"
+                )
+            else:
+                object.__setattr__(self, "episode_timeout", float(timeout))
         if not isinstance(self.name, str) or not self.name:
             problems.append(f"name must be a non-empty string; got {self.name!r}")
 
@@ -364,7 +404,8 @@ class SweepConfig:
     def config_hash(self) -> str:
         """16 hex digits of SHA-256 over the canonical JSON of every field except ``name``."""
         data = self.to_dict()
-        data.pop("name")
+        for name in _UNHASHED:
+            data.pop(name)
         text = json.dumps(data, sort_keys=True, separators=(",", ":"), allow_nan=False)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -391,6 +432,15 @@ class SweepConfig:
         config["vehicles_count"] = max(1, round(int(count) * float(density) / reference))
         return config
 
+    def timeout_s(self, env: str, config: dict[str, Any]) -> float:
+        """The wall-clock limit [s] of an episode of ``env`` with the cell config ``config``."""
+        if self.episode_timeout is not None:
+            return self.episode_timeout
+        duration = config.get("duration", (env_defaults(env) or {}).get("duration"))
+        if not isinstance(duration, int | float) or isinstance(duration, bool) or duration <= 0:
+            duration = _FALLBACK_DURATION
+        return max(MIN_EPISODE_TIMEOUT, TIMEOUT_PER_SIMULATED_S * float(duration))
+
     def tasks(self) -> list[EpisodeTask]:
         """Every episode, ordered episode index first so partial sweeps stay paired."""
         cells = {
@@ -416,6 +466,7 @@ class SweepConfig:
                                 radius=self.radius,
                                 config_hash=self.config_hash,
                                 video=episode in self.videos,
+                                timeout_s=self.timeout_s(env, cells[env, density]),
                             )
                         )
         return out
