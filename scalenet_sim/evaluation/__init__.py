@@ -14,7 +14,9 @@ One job per module, in the order the data flows:
 * :mod:`~scalenet_sim.evaluation.episode` — one episode in a worker, recorded frame by frame;
 * :mod:`~scalenet_sim.evaluation.metrics` — the :data:`METRICS` registry over an episode trace;
 * :mod:`~scalenet_sim.evaluation.store` — ``episodes.csv``, appended atomically, resumable;
-* :mod:`~scalenet_sim.evaluation.runner` — :func:`run_sweep` on a local pool or Ray;
+* :mod:`~scalenet_sim.evaluation.pool` — worker processes whose exits, crashes and hangs become
+  failed rows (and that exit when the sweep does);
+* :mod:`~scalenet_sim.evaluation.runner` — :func:`run_sweep` on that local pool or Ray;
 * :mod:`~scalenet_sim.evaluation.stats` — bootstrap / Wilson CIs, paired differences;
 * :mod:`~scalenet_sim.evaluation.report` — ``summary.csv``, ``report.md``, plots.
 

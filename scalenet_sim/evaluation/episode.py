@@ -42,7 +42,7 @@ import numpy as np
 from scalenet_sim.evaluation.config import NAMESPACE, EpisodeTask, density_key
 from scalenet_sim.evaluation.metrics import EpisodeTrace, classify_collision
 
-__all__ = ["EpisodeOutcome", "load_agent", "run_episode", "versions"]
+__all__ = ["EpisodeOutcome", "failed_outcome", "load_agent", "run_episode", "versions"]
 
 _VEHICLE_MODULES = (
     "highway_env.vehicle.kinematics",
@@ -397,18 +397,9 @@ def _simulate(task: EpisodeTask, fields: dict[str, Any]) -> tuple[EpisodeTrace, 
         env.close()
 
 
-def run_episode(task: EpisodeTask) -> EpisodeOutcome:
-    """Run one episode; never raises for a failure inside the episode (it is returned).
-
-    Args:
-        task: what to run (built by :meth:`SweepConfig.tasks`).
-
-    Returns:
-        An :class:`EpisodeOutcome` with the trace (``status="ok"``) or the traceback
-        (``status="failed"``).
-    """
-    started = time.perf_counter()
-    fields: dict[str, Any] = {
+def _row_fields(task: EpisodeTask) -> dict[str, Any]:
+    """The fields of a row known before the episode runs (the rest are filled while it runs)."""
+    return {
         "density": density_key(task.density),
         "seed": task.seed,
         "config_hash": task.config_hash,
@@ -419,22 +410,53 @@ def run_episode(task: EpisodeTask) -> EpisodeOutcome:
         **versions(),
         "host": os.uname().nodename if hasattr(os, "uname") else "",
     }
+
+
+def failed_outcome(task: EpisodeTask, error: str, wall_s: float = 0.0) -> EpisodeOutcome:
+    """The outcome of an episode that did not return one itself (its worker died or hung)."""
+    return EpisodeOutcome(
+        task=task, status="failed", fields=_row_fields(task), error=error, wall_s=wall_s
+    )
+
+
+def run_episode(task: EpisodeTask) -> EpisodeOutcome:
+    """Run one episode; never raises for a failure inside the episode (it is returned).
+
+    An exception, and a ``sys.exit()`` called by the agent or the env, both become a failed
+    outcome (the exit code named in ``error``); only ``KeyboardInterrupt`` propagates.
+
+    Args:
+        task: what to run (built by :meth:`SweepConfig.tasks`).
+
+    Returns:
+        An :class:`EpisodeOutcome` with the trace (``status="ok"``) or the traceback
+        (``status="failed"``).
+    """
+    started = time.perf_counter()
+    fields = _row_fields(task)
     try:
         _prepare_process(task.seed)
         trace, video = _simulate(task, fields)
     except Exception:
+        error = traceback.format_exc()
+    except SystemExit as exit_:
+        error = (
+            f"the episode called sys.exit({exit_.code!r}) (the agent or the env tried to end the "
+            "process):\n" + traceback.format_exc()
+        )
+    else:
         return EpisodeOutcome(
             task=task,
-            status="failed",
+            status="ok",
             fields=fields,
-            error=traceback.format_exc(),
+            trace=trace,
             wall_s=time.perf_counter() - started,
+            video=video,
         )
     return EpisodeOutcome(
         task=task,
-        status="ok",
+        status="failed",
         fields=fields,
-        trace=trace,
+        error=error,
         wall_s=time.perf_counter() - started,
-        video=video,
     )

@@ -30,9 +30,8 @@ from typing import Any
 import numpy as np
 
 from scalenet_sim.evaluation.metrics import METRICS
-from scalenet_sim.evaluation.runner import parse_row
 from scalenet_sim.evaluation.stats import paired_differences, summarize
-from scalenet_sim.evaluation.store import read_episodes
+from scalenet_sim.evaluation.store import parse_row, read_valid_episodes
 
 __all__ = ["TABLE_METRICS", "format_ci", "read_summary", "summary_table", "write_report"]
 
@@ -230,6 +229,10 @@ def write_report(directory: str | os.PathLike[str]) -> dict[str, Path]:
     Returns:
         The files written, by name.
 
+    Damaged or duplicated rows of ``episodes.csv``, and rows of another sweep config, are left out
+    with a warning (:func:`~scalenet_sim.evaluation.store.read_valid_episodes`); the file is not
+    changed (the next ``sweep`` run moves them aside and reruns their episodes).
+
     Raises:
         FileNotFoundError: the folder has no ``episodes.csv``.
     """
@@ -242,7 +245,14 @@ def write_report(directory: str | os.PathLike[str]) -> dict[str, Path]:
         saved = json.loads((folder / "config.json").read_text())
     config = saved.get("config", {})
     seed = int(config.get("seed", 0))
-    rows = [parse_row(r) for r in read_episodes(episodes_path)]
+    expected_hash = saved.get("config_hash")
+
+    def belongs(row: dict[str, Any]) -> str | None:
+        if expected_hash and row["config_hash"] != expected_hash:
+            return f"config_hash {row['config_hash']!r} is not this sweep's {expected_hash!r}"
+        return None
+
+    rows = [parse_row(r) for r in read_valid_episodes(episodes_path, belongs=belongs)]
     agent_order = {a: i for i, a in enumerate(config.get("agents", []))}
     rows.sort(key=lambda r: (r["env"], agent_order.get(r["agent"], len(agent_order)), r["episode"]))
     summary = summarize(rows, seed=seed)

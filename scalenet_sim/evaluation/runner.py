@@ -1,9 +1,10 @@
 """``run_sweep``: every episode of a sweep on a local process pool or a Ray cluster, resumably.
 
 The parent process makes the tasks, skips those already in ``OUT/episodes.csv``, sends the rest to
-workers (spawned processes of a ``ProcessPoolExecutor``, or Ray tasks), computes each episode's
-metrics from the trace that comes back, and appends the row the moment it arrives. Nothing a
-worker does depends on which worker it is or what it ran before
+workers (spawned processes of :func:`~scalenet_sim.evaluation.pool.run_local`, or Ray tasks; a
+worker that exits, crashes or hangs costs only its own episode, as a failed row), computes each
+episode's metrics from the trace that comes back, and appends the row the moment it arrives.
+Nothing a worker does depends on which worker it is or what it ran before
 (:mod:`scalenet_sim.evaluation.episode`), so the rows are the same for any worker count and
 either backend; only the wall-clock columns differ.
 """
@@ -12,24 +13,28 @@ from __future__ import annotations
 
 import importlib.util
 import json
-import math
-import multiprocessing
 import os
 import re
 import sys
 import time
 import traceback
 from collections.abc import Callable, Iterable
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from scalenet_sim.evaluation.config import EpisodeTask, SweepConfig, density_key
-from scalenet_sim.evaluation.episode import EpisodeOutcome, run_episode
-from scalenet_sim.evaluation.metrics import METRICS, compute_metrics
-from scalenet_sim.evaluation.store import KEY_COLUMNS, EpisodeStore, FolderLock, row_key
+from scalenet_sim.evaluation.config import _UNHASHED, EpisodeTask, SweepConfig, density_key
+from scalenet_sim.evaluation.episode import EpisodeOutcome, failed_outcome, run_episode
+from scalenet_sim.evaluation.metrics import compute_metrics
+from scalenet_sim.evaluation.pool import run_local
+from scalenet_sim.evaluation.store import (
+    FIELD_COLUMNS,
+    EpisodeStore,
+    FolderLock,
+    episode_columns,
+    parse_row,
+    row_key,
+)
 
 __all__ = [
     "BACKENDS",
@@ -42,45 +47,6 @@ __all__ = [
 ]
 
 BACKENDS = ("local", "ray")
-
-#: Row columns that are not metrics (after the key columns).
-FIELD_COLUMNS = (
-    "seed",
-    "status",
-    "predictor",
-    "vehicles_count",
-    "vehicles_density",
-    "policy_frequency",
-    "config_hash",
-    "scalenet_sim_version",
-    "highway_env_version",
-    "gymnasium_version",
-    "torch_version",
-    "python_version",
-    "host",
-)
-_TAIL_COLUMNS = ("wall_s", "error")
-_INT_COLUMNS = ("episode", "seed", "vehicles_count", "policy_frequency")
-_FLOAT_COLUMNS = ("vehicles_density", "wall_s")
-
-
-def episode_columns(metrics: Iterable[str] | None = None) -> list[str]:
-    """The header of ``episodes.csv``: key, fields, every registered metric, wall time, error."""
-    names = list(METRICS) if metrics is None else list(metrics)
-    return [*KEY_COLUMNS, *FIELD_COLUMNS, *names, *_TAIL_COLUMNS]
-
-
-def parse_row(row: dict[str, Any]) -> dict[str, Any]:
-    """A row with numbers as numbers (metric columns as float, ``""`` as NaN), text as text."""
-    out = dict(row)
-    for column, value in row.items():
-        if column in _INT_COLUMNS:
-            out[column] = int(float(value)) if value not in ("", None) else None
-        elif column in _FLOAT_COLUMNS or (
-            column in METRICS and METRICS[column].aggregate != "category"
-        ):
-            out[column] = float(value) if value not in ("", None) else math.nan
-    return out
 
 
 def load_config(config: SweepConfig | str | os.PathLike[str] | dict[str, Any]) -> SweepConfig:
@@ -186,7 +152,7 @@ def _prepare_out(out: Path, config: SweepConfig) -> None:
             diffs = [
                 f"{k}: {json.dumps(saved_config.get(k))} in {path}, {json.dumps(mine[k])} now"
                 for k in mine
-                if k != "name" and saved_config.get(k) != mine[k]
+                if k not in _UNHASHED and saved_config.get(k) != mine[k]
             ] or [f"config hash {saved_hash} there, {config.config_hash} now"]
             raise FileExistsError(
                 f"{out} holds the results of a different sweep ({'; '.join(diffs)}); rerun with "
@@ -234,6 +200,23 @@ def outcome_row(outcome: EpisodeOutcome, config: SweepConfig) -> dict[str, Any]:
     return row
 
 
+def _belongs(config: SweepConfig, tasks: list[EpisodeTask]) -> Callable[[dict], str | None]:
+    """A check that a row is an episode of this sweep, with its seed and config hash."""
+    by_key = {t.key: t for t in tasks}
+
+    def belongs(row: dict[str, Any]) -> str | None:
+        task = by_key.get(row_key(row))
+        if task is None:
+            return f"episode {row_key(row)} is not part of this sweep"
+        if int(float(row["seed"])) != task.seed:
+            return f"seed {row['seed']} is not this episode's seed {task.seed}"
+        if row["config_hash"] != config.config_hash:
+            return f"config_hash {row['config_hash']!r} is not this sweep's {config.config_hash!r}"
+        return None
+
+    return belongs
+
+
 def _video_name(task: EpisodeTask) -> str:
     density = density_key(task.density) or "own"
     text = f"{task.env}_{task.agent}_{density}_{task.episode}"
@@ -251,48 +234,17 @@ def _init_worker() -> None:
     import scalenet_sim  # noqa: F401  (registers the envs)
 
 
-def _run_local(
-    tasks: list[EpisodeTask], workers: int, handle: Callable[[EpisodeOutcome], None]
-) -> None:
-    context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(
-        max_workers=max(1, min(workers, len(tasks))),
-        mp_context=context,
-        initializer=_init_worker,
-    ) as pool:
-        futures = {pool.submit(run_episode, task): task for task in tasks}
-        pending = set(futures)
-        try:
-            while pending:
-                done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                broken = 0
-                for future in done:  # save every episode that did finish before raising
-                    try:
-                        outcome = future.result()
-                    except BrokenProcessPool:
-                        broken += 1
-                        continue
-                    handle(outcome)
-                if broken:
-                    # The pool fails every unfinished future alike: which task's worker died
-                    # cannot be told from here.
-                    raise RuntimeError(
-                        "a worker process died (killed, or out of memory) with "
-                        f"{broken + len(pending)} episodes unfinished; the episodes finished so "
-                        "far are saved: rerun the same command to resume"
-                    )
-        except BaseException:
-            for future in pending:
-                future.cancel()
-            raise
-
-
 def _run_ray(
     tasks: list[EpisodeTask],
     workers: int,
     address: str | None,
     handle: Callable[[EpisodeOutcome], None],
 ) -> None:
+    """Every task as a Ray task, at most ``workers`` in flight (a task's clock starts when it runs).
+
+    A task that fails, dies or runs past its ``timeout_s`` (then cancelled with ``force=True``,
+    which kills its worker) becomes a failed outcome.
+    """
     try:
         import ray
     except ImportError:
@@ -305,25 +257,42 @@ def _run_ray(
         else:
             options["num_cpus"] = workers
         ray.init(**options)
+    remote = ray.remote(num_cpus=1, max_retries=0)(run_episode)
+    queue = list(reversed(tasks))
+    running: dict[Any, tuple[EpisodeTask, float]] = {}
     try:
-        remote = ray.remote(num_cpus=1, max_retries=0)(run_episode)
-        refs = {remote.remote(task): task for task in tasks}
-        pending = list(refs)
-        while pending:
-            done, pending = ray.wait(pending, num_returns=1)
+        while queue or running:
+            while queue and len(running) < workers:
+                task = queue.pop()
+                running[remote.remote(task)] = (task, time.monotonic())
+            deadlines = [s + t.timeout_s for t, s in running.values() if t.timeout_s]
+            wait_s = max(0.0, min(deadlines) - time.monotonic()) if deadlines else None
+            done, _ = ray.wait(list(running), num_returns=1, timeout=wait_s)
             for ref in done:
+                task, started = running.pop(ref)
                 try:
                     outcome = ray.get(ref)
                 except ray.exceptions.RayError as error:
-                    task = refs[ref]
-                    outcome = EpisodeOutcome(
-                        task=task,
-                        status="failed",
-                        fields={"seed": task.seed, "config_hash": task.config_hash},
-                        error=f"the Ray task failed: {error}",
+                    outcome = failed_outcome(
+                        task, f"the Ray task failed: {error}", time.monotonic() - started
                     )
                 handle(outcome)
+            now = time.monotonic()
+            for ref, (task, started) in list(running.items()):
+                if task.timeout_s and now - started >= task.timeout_s:
+                    ray.cancel(ref, force=True)
+                    del running[ref]
+                    handle(
+                        failed_outcome(
+                            task,
+                            f"the episode timed out: it ran {now - started:.0f} s, over its "
+                            f"timeout_s of {task.timeout_s:g} s; its Ray task was cancelled",
+                            now - started,
+                        )
+                    )
     finally:
+        for ref in running:
+            ray.cancel(ref, force=True)
         if started_here:
             ray.shutdown()
 
@@ -356,12 +325,13 @@ def run_sweep(
 
     Returns:
         :class:`SweepResults`. Failed episodes are rows with ``status="failed"`` and their
-        traceback in ``error``; the sweep goes on past them.
+        cause in ``error`` (a traceback, a ``sys.exit()``, the exit status or signal of a worker
+        that died, or a timeout); the sweep goes on past them, and ``retry_failed=True`` runs
+        them again.
 
     Raises:
         ValueError: a bad argument, config or agent name.
         FileExistsError: ``out`` holds something else, or another sweep is writing it.
-        RuntimeError: a worker process died (the finished episodes are kept; rerun to resume).
     """
     started = time.perf_counter()
     config = load_config(config)
@@ -382,7 +352,7 @@ def run_sweep(
             lock = FolderLock(out_path)
             _prepare_out(out_path, config)
             store = EpisodeStore(out_path / "episodes.csv", columns)
-            rows = {k: parse_row(v) for k, v in store.open().items()}
+            rows = {k: parse_row(v) for k, v in store.open(_belongs(config, tasks)).items()}
             if retry_failed:
                 failed = {k for k, r in rows.items() if r.get("status") != "ok"}
                 if failed:
@@ -413,7 +383,7 @@ def run_sweep(
                 if backend == "ray":
                     _run_ray(todo, workers, address, handle)
                 else:
-                    _run_local(todo, workers, handle)
+                    run_local(todo, workers, handle, initializer=_init_worker)
         finally:
             if bar is not None:
                 bar.close()
