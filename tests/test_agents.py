@@ -308,8 +308,12 @@ def test_extractor_refuses_an_observation_without_the_graph() -> None:
         ("dqn", "graph+predictions"),
     ],
 )
-def test_sb3_trains_saves_and_reloads_to_identical_actions(algo, obs, tmp_path) -> None:
+def test_sb3_trains_saves_and_reloads_to_identical_actions(
+    algo, obs, tmp_path, monkeypatch
+) -> None:
     from agents.rl import SB3Agent, TrainAgentConfig, train_agent
+
+    monkeypatch.setenv("SCALENET_SIM_STATE_DIR", str(tmp_path / "state"))  # the resume key
 
     config = TrainAgentConfig(
         algo=algo,
@@ -325,7 +329,12 @@ def test_sb3_trains_saves_and_reloads_to_identical_actions(algo, obs, tmp_path) 
     path = train_agent(config, tmp_path / "run", progress=False, vec_env="dummy")
     assert (tmp_path / "run" / "config.json").exists()
     assert (tmp_path / "run" / "training_curve.png").exists()
-    with pytest.raises(FileExistsError, match=r"model\.zip exists"):
+    # the agent and the best evaluation are safetensors + JSON; no pickled model is left for users
+    assert (tmp_path / "run" / "policy.safetensors").exists()
+    assert not (tmp_path / "run" / "model.zip").exists()
+    assert not (tmp_path / "run" / "best_model.zip").exists()
+    assert SB3Agent(tmp_path / "run" / "best").recipe["best"]["timesteps"] > 0
+    with pytest.raises(FileExistsError, match=r"policy\.safetensors exists"):
         train_agent(config, tmp_path / "run", progress=False, vec_env="dummy")
     first, second = SB3Agent(path), SB3Agent(path)
     env = _env(first, **SMALL)
@@ -341,8 +350,10 @@ def test_sb3_trains_saves_and_reloads_to_identical_actions(algo, obs, tmp_path) 
 
 
 @pytest.mark.slow
-def test_sb3_training_resumes_from_its_checkpoint(tmp_path) -> None:
+def test_sb3_training_resumes_from_its_checkpoint(tmp_path, monkeypatch) -> None:
     from agents.rl import TrainAgentConfig, finalize_agent, train_agent, training_curve
+
+    monkeypatch.setenv("SCALENET_SIM_STATE_DIR", str(tmp_path / "state"))  # the resume key
 
     config = TrainAgentConfig(
         algo="dqn",
@@ -355,7 +366,8 @@ def test_sb3_training_resumes_from_its_checkpoint(tmp_path) -> None:
         eval_episodes=1,
     )
     train_agent(config, tmp_path / "a", progress=False, vec_env="dummy")
-    (tmp_path / "a" / "model.zip").unlink()  # as if the run had been stopped after 96 steps
+    for name in ("policy.safetensors", "config.json"):  # as if stopped after 96 steps
+        (tmp_path / "a" / name).unlink()
     longer = TrainAgentConfig(**{**config.__dict__, "total_timesteps": 192})
     with pytest.raises(FileExistsError, match="--resume"):
         train_agent(longer, tmp_path / "a", progress=False, vec_env="dummy")
@@ -369,7 +381,8 @@ def test_sb3_training_resumes_from_its_checkpoint(tmp_path) -> None:
     assert list(curve["eval_steps"]) == [48, 96, 144, 192]  # earlier evaluations kept
     # a run stopped early is finalised from its checkpoint
     train_agent(config, tmp_path / "b", progress=False, vec_env="dummy")
-    (tmp_path / "b" / "model.zip").unlink()
+    for name in ("policy.safetensors", "config.json"):
+        (tmp_path / "b" / name).unlink()
     finalize_agent(tmp_path / "b")
     recipe = json.loads((tmp_path / "b" / "config.json").read_text())
     assert recipe["stopped_early"] and recipe["timesteps"] == 96
