@@ -55,4 +55,3 @@ class RandomAgent(BaseAgent):
             raise RuntimeError("agent 'random' samples the env's action space: attach(env) first")
         sample = self._space.sample()
         return int(sample) if isinstance(sample, np.integer) else sample
-

@@ -5,7 +5,7 @@ the predictor it declares) at three traffic densities (``vehicles_density``, wit
 ``vehicles_count`` scaled so the road stays filled): a small sweep through the evaluator
 (:func:`scalenet_sim.evaluation.run_sweep`, resumable in ``--out``), summarised into
 ``benchmarks/results/agents_quick.json``. The full study, with paired comparisons, is
-``sweeps/study.toml``.
+``scalenet_sim/sweeps/study.toml``.
 
     python benchmarks/agents_quick.py --workers 2             # 20 episodes per cell, ≈ 1 h here
     python benchmarks/agents_quick.py --episodes 5 --duration 20

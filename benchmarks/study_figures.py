@@ -1,6 +1,6 @@
 """The study's headline table and its closed-loop scalability picture, from the sweep's own rows.
 
-Reads ``benchmarks/results/study/highway/episodes.csv`` (``scalenet-sim sweep sweeps/study.toml``)
+Reads ``benchmarks/results/study/highway/episodes.csv`` (``scalenet-sim sweep study``)
 and writes, next to it:
 
 * ``headline.md`` — collision rate (Wilson 95 % CI) and mean speed per agent and density, the

@@ -22,6 +22,7 @@ every wrapped id.
 from __future__ import annotations
 
 import ast
+import difflib
 import importlib.util
 import math
 import sys
@@ -36,6 +37,7 @@ __all__ = [
     "SCENARIO_IDS",
     "TRAFFIC_FREE",
     "HighwayScenario",
+    "check_config_keys",
     "fit_simulation_frequency",
     "highway_env_scenarios",
     "make_random_density_env",
@@ -198,10 +200,39 @@ def fit_simulation_frequency(config: dict[str, Any], user: dict[str, Any] | None
     )
 
 
+def check_config_keys(config: dict[str, Any] | None, defaults: dict[str, Any], where: str) -> None:
+    """Refuse top-level settings that the scenario does not have (highway-env ignores them).
+
+    Args:
+        config: the user's highway-env settings.
+        defaults: the scenario's ``default_config()``.
+        where: what the settings are, for the message (e.g. ``"highway-v0 config"``).
+
+    Raises:
+        ValueError: naming every unknown key and, for each, the closest valid key.
+    """
+    if config is None:
+        return
+    if not isinstance(config, dict):
+        raise ValueError(f"{where} must be a dict of highway-env settings; got {config!r}")
+    unknown = sorted(k for k in config if k not in defaults)
+    if not unknown:
+        return
+    hints = []
+    for key in unknown:
+        close = difflib.get_close_matches(str(key), list(defaults), n=1, cutoff=0.6)
+        hints.append(f"{key!r}" + (f" (did you mean {close[0]!r}?)" if close else ""))
+    raise ValueError(
+        f"{where}: unknown highway-env setting(s) {', '.join(hints)}; highway-env would ignore "
+        f"them silently. Valid keys: {', '.join(sorted(defaults))}"
+    )
+
+
 def _make_base(base_id: str, config: dict | None, render_mode: str | None) -> gym.Env:
     import highway_env  # noqa: F401  (registers the base ids)
 
     env = gym.make(base_id, render_mode=render_mode)
+    check_config_keys(config, env.unwrapped.default_config(), f"{base_id} config")
     settings = {"simulation_frequency": GRID_SIMULATION_FREQUENCY, **(config or {})}
     base = env.unwrapped
     base.configure(settings)

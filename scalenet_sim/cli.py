@@ -161,20 +161,12 @@ def _sweep(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from scalenet_sim.evaluation import SweepConfig, run_sweep, summary_table
-    from scalenet_sim.evaluation.config import normalize_env_id
+    from scalenet_sim.evaluation.config import normalize_env_id, sweep_path
 
     if args.quick and args.config:
         raise ValueError("give a CONFIG file or --quick, not both")
-    shipped = Path(__file__).resolve().parents[1] / "sweeps"
-    if args.quick:
-        path = shipped / "quick.toml"
-        if not path.is_file():
-            raise FileNotFoundError(
-                f"--quick runs {path}, which ships with the source checkout of scalenet-sim"
-            )
-        config = SweepConfig.from_toml(path)
-    elif args.config:
-        config = SweepConfig.from_toml(args.config)
+    if args.quick or args.config:
+        config = SweepConfig.from_toml(sweep_path("quick" if args.quick else args.config))
     else:
         config = SweepConfig(name="cli")
     changes: dict = {}
@@ -195,7 +187,12 @@ def _sweep(args: argparse.Namespace) -> int:
         if getattr(args, name) is not None:
             changes[name] = getattr(args, name)
     if args.video is not None:
-        changes["videos"] = tuple(int(v) for v in args.video.split(",") if v.strip())
+        try:
+            changes["videos"] = tuple(int(v) for v in args.video.split(",") if v.strip())
+        except ValueError:
+            raise ValueError(
+                f"--video takes comma-separated episode indices (e.g. 0,3); got {args.video!r}"
+            ) from None
     if changes:
         config = config.replace(**changes)
     out = Path(args.out or Path("runs") / "sweeps" / f"{config.name}-{config.config_hash[:8]}")
@@ -430,9 +427,14 @@ def build_parser() -> argparse.ArgumentParser:
             "Flags override the CONFIG file's settings."
         ),
     )
-    sw.add_argument("config", nargs="?", help="sweep TOML file (see sweeps/)")
     sw.add_argument(
-        "--quick", action="store_true", help="the shipped sweeps/quick.toml (≤ 10 min, 2 cores)"
+        "config",
+        nargs="?",
+        help="sweep TOML file, or the name of a shipped one: quick, study, study-merge, "
+        "scenarios (scalenet_sim/sweeps/)",
+    )
+    sw.add_argument(
+        "--quick", action="store_true", help="the shipped quick sweep (≤ 10 min, 2 cores)"
     )
     sw.add_argument("--env", help="comma-separated env ids, with or without scalenet_sim/")
     sw.add_argument("--agents", help="comma-separated agent names (agents.agent_names())")
@@ -463,7 +465,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.handler(args))
-    except (ValueError, FileNotFoundError, FileExistsError) as error:
+    except (ValueError, FileNotFoundError, FileExistsError, NotADirectoryError) as error:
         print(f"scalenet-sim {args.command}: error: {error}", file=sys.stderr)
         return 2
 

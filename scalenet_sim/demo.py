@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -52,6 +53,17 @@ def run_demo(
         seed: reset seed.
         out: where to print the report (nothing is printed when None).
     """
+    if isinstance(vehicles, bool) or not isinstance(vehicles, int) or vehicles < 1:
+        raise ValueError(f"vehicles (highway-env vehicles_count) must be >= 1; got {vehicles!r}")
+    if (
+        isinstance(density, bool)
+        or not isinstance(density, int | float)
+        or not math.isfinite(density)
+        or density <= 0
+    ):
+        raise ValueError(
+            f"density (highway-env vehicles_density) must be a positive number; got {density!r}"
+        )
     import gymnasium as gym
     import highway_env  # noqa: F401  (registers the highway-env ids)
 

@@ -402,7 +402,9 @@ def train(
 
     Args:
         config: the run.
-        out: output directory; it must be empty unless ``resume`` (nothing is overwritten).
+        out: output directory; it must be empty unless ``resume`` (nothing is overwritten) —
+            or hold only the start of this same run (its ``train_config.json``, no checkpoint
+            yet: a run that failed or was killed in its first epoch), which then starts again.
         resume: continue from ``out/state.pt`` (the config must be the one recorded there).
         progress: show progress bars (rank 0).
 
@@ -434,12 +436,25 @@ def train(
             warm_start(model, network)
         except ValueError as error:
             raise ValueError(f"init_from {path}: {error}") from error
+    # Opened before anything is written, so a bad --data leaves no folder behind either.
+    train_set = WindowDataset(
+        config.data, "train", config.include_crash, config.stride, config.radius
+    )
+    val_set = WindowDataset(config.data, "val", False, config.stride, config.radius)
+    # The same run stopped (failed, or was killed) before its first checkpoint: nothing it wrote
+    # holds a result (its start files are written again), so it starts again, with or without
+    # --resume.
+    restart = _never_checkpointed(out, config)
+    resume = resume and not restart
     if rank == 0:
         if resume and not state_path.exists():
             raise FileNotFoundError(f"nothing to resume: {state_path} does not exist")
-        if not resume and out.exists() and any(out.iterdir()):
+        if not resume and out.exists() and not out.is_dir():
+            raise FileExistsError(f"{out} is a file; --out must be a directory")
+        if not resume and not restart and out.exists() and any(out.iterdir()):
             raise FileExistsError(
-                f"{out} is not empty; pass resume=True or choose another directory"
+                f"{out} is not empty ({', '.join(sorted(p.name for p in out.iterdir())[:5])}); "
+                "pass resume=True to continue the run it holds, or choose another directory"
             )
         out.mkdir(parents=True, exist_ok=True)
         recorded = out / "train_config.json"
@@ -454,10 +469,6 @@ def train(
             ]
             (out / WARM_START_FILE).write_text(json.dumps(provenance, indent=2) + "\n")
 
-    train_set = WindowDataset(
-        config.data, "train", config.include_crash, config.stride, config.radius
-    )
-    val_set = WindowDataset(config.data, "val", False, config.stride, config.radius)
     val_rng = np.random.default_rng(config.seed + 1)
     val_indices = np.arange(len(val_set))
     if config.max_val_windows and len(val_indices) > config.max_val_windows:
@@ -571,6 +582,23 @@ def train(
 
 
 WARM_START_FILE = "warm_start.json"
+#: What a run writes before its first epoch (the TensorBoard folder too, while it starts).
+_START_FILES = ("train_config.json", WARM_START_FILE)
+
+
+def _never_checkpointed(out: Path, config: TrainConfig) -> bool:
+    """``out`` holds only the start of this very run: its config, no checkpoint, no log."""
+    recorded = out / "train_config.json"
+    if not out.is_dir() or not recorded.is_file() or (out / "state.pt").exists():
+        return False
+    if {p.name for p in out.iterdir()} - {*_START_FILES, "tensorboard"}:
+        return False
+    try:
+        return json.loads(recorded.read_text()) == config.to_dict()
+    except ValueError:
+        return False
+
+
 """Written next to ``train_config.json`` by a warm-started run: each source's path, the SHA-256
 of its weights and its own provenance (schedule, data recipe, earlier warm starts)."""
 

@@ -23,6 +23,7 @@ from scalenet_sim.evaluation import (
     summarize,
     wilson_ci,
 )
+from scalenet_sim.evaluation.config import shipped_sweeps, sweep_path
 from scalenet_sim.evaluation.episode import ego_to_world
 from scalenet_sim.evaluation.runner import check_agents, episode_columns
 from scalenet_sim.evaluation.stats import _rng
@@ -134,10 +135,15 @@ def test_seeds_are_paired_across_agents_and_distinct_across_episodes() -> None:
 
 
 def test_shipped_sweeps_load_and_name_registered_agents() -> None:
-    for path in sorted((ROOT / "sweeps").glob("*.toml")):
+    shipped = shipped_sweeps()
+    assert {"quick", "study", "study-merge", "scenarios"} <= set(shipped)
+    for path in shipped.values():
         config = SweepConfig.from_toml(path)
         assert config.tasks()
-    quick = SweepConfig.from_toml(ROOT / "sweeps" / "quick.toml")
+    quick = SweepConfig.from_toml(sweep_path("quick"))
+    assert sweep_path("quick.toml") == shipped["quick"]
+    with pytest.raises(FileNotFoundError, match=r"shipped sweep \(quick"):
+        sweep_path("no-such-sweep")
     check_agents(quick.agents)
     assert quick.densities and "highway-v0" in quick.envs
 

@@ -274,3 +274,49 @@ def test_accuracy_report_scores_cv_exactly_on_constant_velocity(tmp_path) -> Non
     assert sum(v["vehicles"] for v in cv["by_n_vehicles"].values()) == cv["vehicles"]
     plot_accuracy(report, tmp_path / "fig7.png")
     assert (tmp_path / "fig7.png").stat().st_size > 0
+
+
+def test_a_run_that_failed_before_its_first_checkpoint_can_be_rerun(
+    dataset_dir, tmp_path, monkeypatch
+) -> None:
+    import scalenet_sim.training as training
+
+    config = TrainConfig(
+        data=str(dataset_dir),
+        model="vlstm",
+        batch_size=16,
+        balance="none",
+        epoch_windows=32,
+        epochs=(1, 0),
+        model_config={"encoder_hidden": 8, "decoder_hidden": 8},
+    )
+    # a bad --data fails before anything is written
+    with pytest.raises(FileNotFoundError, match="no rollouts"):
+        train(TrainConfig(**{**config.__dict__, "data": str(tmp_path / "none")}), tmp_path / "x")
+    assert not (tmp_path / "x").exists()
+
+    def crash(*args, **kwargs):
+        raise RuntimeError("a crash in the first epoch")
+
+    out = tmp_path / "run"
+    with monkeypatch.context() as patch:
+        patch.setattr(training, "epoch_indices", crash)
+        with pytest.raises(RuntimeError, match="first epoch"):
+            train(config, out, progress=False)
+    assert (out / "train_config.json").exists() and not (out / "state.pt").exists()
+    # the same command again (with or without --resume) starts the run afresh
+    result = train(config, out, resume=True, progress=False)
+    assert result["epochs_done"] == 1 and (out / "state.pt").exists()
+    # a finished run still refuses a fresh start, and another config is still refused
+    with pytest.raises(FileExistsError, match="not empty"):
+        train(config, out, progress=False)
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "train_config.json").write_text(json.dumps({"model": "cslstm"}))
+    with pytest.raises(FileExistsError, match="not empty"):
+        train(config, other, progress=False)
+    afile = tmp_path / "afile"
+    afile.write_text("mine")
+    with pytest.raises(FileExistsError, match="is a file"):
+        train(config, afile, progress=False)
+    assert afile.read_text() == "mine"

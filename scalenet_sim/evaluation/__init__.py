@@ -2,11 +2,11 @@
 
 ::
 
-    from scalenet_sim.evaluation import SweepConfig, run_sweep
+    from scalenet_sim.evaluation import SweepConfig, run_sweep, sweep_path
 
-    config = SweepConfig.from_toml("sweeps/quick.toml")
-    results = run_sweep(config, out="runs/quick", workers=2)        # or backend="ray"
-    results.summary                                                  # means and 95 % CIs
+    config = SweepConfig.from_toml(sweep_path("quick"))         # a shipped sweep, or a TOML path
+    results = run_sweep(config, out="runs/quick", workers=2)    # or backend="ray"
+    results.summary                                             # means and 95 % CIs
 
 One job per module, in the order the data flows:
 
@@ -26,7 +26,14 @@ module level: the workers build them.
 
 from __future__ import annotations
 
-from scalenet_sim.evaluation.config import EpisodeTask, MetricParams, SweepConfig, episode_seed
+from scalenet_sim.evaluation.config import (
+    EpisodeTask,
+    MetricParams,
+    SweepConfig,
+    episode_seed,
+    shipped_sweeps,
+    sweep_path,
+)
 from scalenet_sim.evaluation.metrics import (
     METRICS,
     EpisodeTrace,
@@ -61,8 +68,10 @@ __all__ = [
     "paired_differences",
     "register_metric",
     "run_sweep",
+    "shipped_sweeps",
     "summarize",
     "summary_table",
+    "sweep_path",
     "wilson_ci",
     "write_report",
 ]

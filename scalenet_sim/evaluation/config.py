@@ -37,6 +37,8 @@ __all__ = [
     "density_key",
     "episode_seed",
     "normalize_env_id",
+    "shipped_sweeps",
+    "sweep_path",
 ]
 
 NAMESPACE = "scalenet_sim"
@@ -48,6 +50,34 @@ def _toml_loads(text: str) -> dict[str, Any]:
     else:  # pragma: no cover - Python 3.10
         import tomli as tomllib
     return tomllib.loads(text)
+
+
+#: The sweep configs shipped with the package (``scalenet_sim/sweeps/*.toml``, package data).
+SWEEPS_DIR = Path(__file__).resolve().parents[1] / "sweeps"
+
+
+def shipped_sweeps() -> dict[str, Path]:
+    """Name → path of every sweep config shipped with the package (``quick``, ``study``, …)."""
+    return {path.stem: path for path in sorted(SWEEPS_DIR.glob("*.toml"))}
+
+
+def sweep_path(spec: str | os.PathLike[str]) -> Path:
+    """The TOML file of ``spec``: an existing file, or the name of a shipped sweep.
+
+    Raises:
+        FileNotFoundError: neither, naming the shipped sweeps.
+    """
+    path = Path(spec)
+    if path.is_file():
+        return path
+    shipped = shipped_sweeps()
+    name = path.name[: -len(".toml")] if path.name.endswith(".toml") else path.name
+    if path.parent == Path(".") and name in shipped:
+        return shipped[name]
+    raise FileNotFoundError(
+        f"no sweep config at {path}; give a TOML file or the name of a shipped sweep "
+        f"({', '.join(shipped) or 'none found in ' + str(SWEEPS_DIR)})"
+    )
 
 
 def normalize_env_id(env_id: str) -> str:
@@ -86,16 +116,23 @@ def normalize_env_id(env_id: str) -> str:
     return short
 
 
-def env_defaults(short_id: str) -> dict[str, Any] | None:
+#: The highway-env scenario under each ``scalenet_sim`` id that wraps one without a ``base_id``.
+_WRAPPED_BASE = {"highway-random-density-v0": "highway-v0"}
+
+
+def env_defaults(short_id: str, base_of_wrappers: bool = False) -> dict[str, Any] | None:
     """highway-env's default config of the scenario behind ``scalenet_sim/<short_id>``.
 
-    None for an id that is not a plain highway-env scenario (the random-density env). No env is
-    built: the class's ``default_config()`` is read.
+    None for an id that is not a plain highway-env scenario (the random-density env), unless
+    ``base_of_wrappers``: then the scenario it wraps (highway-v0's). No env is built: the class's
+    ``default_config()`` is read.
     """
     import gymnasium as gym
 
     spec = gym.spec(f"{NAMESPACE}/{short_id}")
     base_id = (spec.kwargs or {}).get("base_id")
+    if base_id is None and base_of_wrappers:
+        base_id = _WRAPPED_BASE.get(short_id)
     if base_id is None:
         return None
     import highway_env  # noqa: F401  (registers the base ids)
@@ -199,7 +236,7 @@ _UNHASHED = ("name", "episode_timeout")
 class SweepConfig:
     """A density sweep: envs × agents × densities × episodes.
 
-    Example (TOML, as shipped in ``sweeps/``)::
+    Example (TOML, as shipped in ``scalenet_sim/sweeps/``)::
 
         name = "quick"
         agents = ["idm", "planner-cv"]
@@ -333,6 +370,14 @@ class SweepConfig:
         if not isinstance(self.name, str) or not self.name:
             problems.append(f"name must be a non-empty string; got {self.name!r}")
 
+        from envs.registration import check_config_keys
+
+        for short, config in normalized.items():
+            defaults = env_defaults(short, base_of_wrappers=True)
+            try:
+                check_config_keys(config, defaults or {}, f"envs.{short}")
+            except ValueError as error:
+                problems.append(str(error))
         if densities:
             for short, config in normalized.items():
                 defaults = env_defaults(short)

@@ -126,6 +126,8 @@ def check_agents(names: Iterable[str]) -> None:
 
 def _refuse_foreign(out: Path) -> None:
     """Refuse a folder that holds files but no sweep (checked before anything is written)."""
+    if out.exists() and not out.is_dir():
+        raise FileExistsError(f"{out} is a file; the sweep's output (--out) must be a folder")
     if (out / "config.json").exists() or not out.exists():
         return
     leftovers = [p.name for p in out.iterdir() if p.name != ".sweep.lock"]
