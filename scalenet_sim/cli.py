@@ -358,9 +358,11 @@ def build_parser() -> argparse.ArgumentParser:
         description=(
             "PPO or DQN on scalenet_sim/highway-random-density-v0 (vehicles_count and "
             "vehicles_density drawn per episode), observing highway-env's kinematics, the "
-            "SCALE-Net graph, or the graph with predicted trajectories. Writes model.zip, "
-            "best_model.zip (EvalCallback), config.json, Monitor logs, TensorBoard logs and "
-            "training_curve.png; checkpoint.zip at every evaluation for --resume."
+            "SCALE-Net graph, or the graph with predicted trajectories. Writes the agent as "
+            "policy.safetensors + config.json (loading never unpickles), the best evaluation "
+            "the same way in best/, Monitor logs, TensorBoard logs and training_curve.png; "
+            "checkpoint.zip + checkpoint.json (signed digests) at every evaluation for --resume, "
+            "which loads only checkpoints this user's own training signed."
         ),
     )
     ta.add_argument("--algo", default="ppo", choices=["ppo", "dqn"])
