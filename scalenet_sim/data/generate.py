@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from scalenet_sim.data.rollout import GRID_DT, Rollout, load_rollout, save_rollout
+from scalenet_sim.workers import exit_with_parent
 
 __all__ = ["SPLITS", "GenerationConfig", "generate_dataset", "rollout_highway"]
 
@@ -243,7 +244,10 @@ def generate_dataset(
         # when an intersection env is built (intersection_env.py sets DISTANCE_WANTED and the
         # comfort accelerations on the class), so a rollout simulated in the caller's process
         # could depend on what that process did before. Spawned workers only ever run rollouts.
-        with multiprocessing.get_context("spawn").Pool(max(1, min(workers, len(jobs)))) as pool:
+        context = multiprocessing.get_context("spawn")
+        size = max(1, min(workers, len(jobs)))
+        # exit_with_parent: a kill -9 of this process must not leave its workers running
+        with context.Pool(size, initializer=exit_with_parent) as pool:
             for _ in pool.imap_unordered(_worker, jobs):
                 bar.update(1)
     bar.close()

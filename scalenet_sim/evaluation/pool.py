@@ -23,10 +23,7 @@ from __future__ import annotations
 import contextlib
 import math
 import multiprocessing
-import os
 import signal
-import sys
-import threading
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
@@ -36,6 +33,7 @@ from typing import Any
 
 from scalenet_sim.evaluation.config import EpisodeTask
 from scalenet_sim.evaluation.episode import EpisodeOutcome, failed_outcome, run_episode
+from scalenet_sim.workers import exit_with_parent
 
 __all__ = ["describe_exit", "run_local"]
 
@@ -67,32 +65,9 @@ def describe_exit(exitcode: int | None) -> str:
 # ---------------------------------------------------------------------- the worker side
 
 
-def _die_with_parent() -> None:
-    """End this worker as soon as the process that started it ends."""
-    if sys.platform.startswith("linux"):
-        try:
-            import ctypes
-
-            libc = ctypes.CDLL(None, use_errno=True)
-            libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
-        except (OSError, AttributeError):  # pragma: no cover - no prctl: the thread below suffices
-            pass
-    parent = multiprocessing.parent_process()
-    if parent is None:  # pragma: no cover - always set in a spawned child
-        return
-
-    def watch() -> None:
-        parent.join()  # returns when the parent's end of the spawn pipe closes
-        os._exit(70)
-
-    threading.Thread(target=watch, name="watch-parent", daemon=True).start()
-    if parent.pid is not None and os.getppid() != parent.pid:  # the parent died before prctl
-        os._exit(70)
-
-
 def _worker_main(conn: Connection, initializer: Callable[[], None] | None) -> None:
     """A worker's life: take a task, send its outcome, until told to stop or orphaned."""
-    _die_with_parent()
+    exit_with_parent()
     if initializer is not None:
         initializer()
     while True:
