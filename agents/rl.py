@@ -65,12 +65,12 @@ import gymnasium as gym
 import numpy as np
 import torch
 from gymnasium import spaces
-from safetensors import SafetensorError
-from safetensors.torch import load_file, save
+from safetensors.torch import save
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
 from agents.base import AGENT_ENV_CONFIG, BaseAgent
+from scalenet_sim.checkpoint import read_weights
 
 __all__ = [
     "AGENT_FORMAT",
@@ -1182,36 +1182,15 @@ def _read_agent(directory: Path) -> tuple[dict[str, Any], Any]:
             f"{config_path}: the recorded spaces and hyper-parameters do not build a "
             f"{config.algo} {config.obs!r} policy: {error!r}"
         ) from None
-    weights_path = directory / weights_file
-    if not weights_path.is_file():
-        raise AgentFileError(
-            f"{weights_path}: missing (named by field 'weights_file' of {config_path})"
-        )
-    if _sha256_file(weights_path) != document["weights_sha256"]:
-        raise AgentFileError(
-            f"{weights_path}: SHA-256 does not match field 'weights_sha256' of {config_path} — the "
-            "file is corrupt or was replaced"
-        )
-    try:
-        tensors = load_file(str(weights_path))
-    except (SafetensorError, OSError, ValueError) as error:
-        raise AgentFileError(f"{weights_path}: not a readable safetensors file ({error})") from None
-    expected = model.policy.state_dict()
-    missing = sorted(set(expected) - set(tensors))
-    unexpected = sorted(set(tensors) - set(expected))
-    if missing or unexpected:
-        raise AgentFileError(
-            f"{weights_path}: tensors do not match the {config.algo} {config.obs!r} policy that "
-            f"{config_path} describes; missing {missing}, unexpected {unexpected}"
-        )
-    for name, tensor in tensors.items():
-        if tensor.shape != expected[name].shape or tensor.dtype != expected[name].dtype:
-            raise AgentFileError(
-                f"{weights_path}: tensor {name!r} has shape {tuple(tensor.shape)} {tensor.dtype}, "
-                f"the policy has {tuple(expected[name].shape)} {expected[name].dtype}"
-            )
-        if tensor.is_floating_point() and not torch.isfinite(tensor).all():
-            raise AgentFileError(f"{weights_path}: tensor {name!r} holds NaN or infinite values")
+    tensors = read_weights(
+        directory / weights_file,
+        document["weights_sha256"],
+        model.policy.state_dict(),
+        f"the {config.algo} {config.obs!r} policy that {config_path} describes",
+        config_path,
+        error=AgentFileError,
+        expected_by="the policy has",
+    )
     model.policy.load_state_dict(tensors, strict=True)
     model.policy.set_training_mode(False)
     return document, model

@@ -49,6 +49,7 @@ __all__ = [
     "CheckpointInfo",
     "load_checkpoint",
     "read_checkpoint_info",
+    "read_weights",
     "save_checkpoint",
 ]
 
@@ -299,6 +300,65 @@ def _check_values(tensors: dict[str, torch.Tensor], order: list[str], weights_pa
             )
 
 
+def read_weights(
+    weights_path: Path,
+    sha256: str,
+    expected: dict[str, torch.Tensor],
+    model: str,
+    config_path: Path,
+    error: type[ValueError] = CheckpointError,
+    expected_by: str = "the config implies",
+) -> dict[str, torch.Tensor]:
+    """Read a safetensors file that must match a model exactly, and check every value.
+
+    Shared by the predictor checkpoints and the RL agent files: the file must exist, match
+    ``sha256`` (recorded in ``config_path``), hold exactly the tensors of ``expected`` (names,
+    shapes, dtypes; e.g. a meta-device model's ``state_dict()``), and hold finite values
+    (:func:`_check_values`).
+
+    Args:
+        weights_path: the safetensors file.
+        sha256: its recorded digest.
+        expected: name → a tensor of the expected shape and dtype.
+        model: what the tensors must fit, for messages (``"a scalenet model with this config"``).
+        config_path: the file that names and hashes ``weights_path``, for messages.
+        error: the exception raised (a ``ValueError`` subclass naming the file and field).
+        expected_by: what the expected shapes come from, for messages.
+
+    Returns:
+        The tensors, by name.
+    """
+    if not weights_path.is_file():
+        raise error(f"{weights_path}: missing (named by {config_path})")
+    if _sha256(weights_path) != sha256:
+        raise error(
+            f"{weights_path}: SHA-256 does not match field 'weights_sha256' of {config_path} — the "
+            "file is corrupt or was replaced"
+        )
+    try:
+        tensors = load_file(str(weights_path))
+    except (SafetensorError, OSError, ValueError) as reason:
+        raise error(f"{weights_path}: not a readable safetensors file ({reason})") from None
+    missing = sorted(set(expected) - set(tensors))
+    unexpected = sorted(set(tensors) - set(expected))
+    if missing or unexpected:
+        raise error(
+            f"{weights_path}: tensors do not match {model}; missing {missing}, "
+            f"unexpected {unexpected}"
+        )
+    for name, tensor in tensors.items():
+        if tensor.shape != expected[name].shape or tensor.dtype != expected[name].dtype:
+            raise error(
+                f"{weights_path}: tensor {name!r} has shape {tuple(tensor.shape)} {tensor.dtype}, "
+                f"{expected_by} {tuple(expected[name].shape)} {expected[name].dtype}"
+            )
+    try:
+        _check_values(tensors, list(expected), weights_path)
+    except CheckpointError as reason:
+        raise error(str(reason)) from None
+    return tensors
+
+
 def load_checkpoint(
     path: str | os.PathLike[str], device: str | torch.device = "cpu"
 ) -> tuple[TrajectoryModel, CheckpointInfo]:
@@ -325,34 +385,13 @@ def load_checkpoint(
     except (ValueError, TypeError) as error:
         raise CheckpointError(str(error)) from None
     weights_path = info.path / str(document.get("weights_file", WEIGHTS_FILE))
-    if not weights_path.is_file():
-        raise CheckpointError(f"{weights_path}: missing (named by {config_path})")
-    if _sha256(weights_path) != document["weights_sha256"]:
-        raise CheckpointError(
-            f"{weights_path}: SHA-256 does not match field 'weights_sha256' of {config_path} — the "
-            "file is corrupt or was replaced"
-        )
-    try:
-        tensors = load_file(str(weights_path))
-    except (SafetensorError, OSError, ValueError) as error:
-        raise CheckpointError(
-            f"{weights_path}: not a readable safetensors file ({error})"
-        ) from None
-    expected = skeleton.state_dict()
-    missing = sorted(set(expected) - set(tensors))
-    unexpected = sorted(set(tensors) - set(expected))
-    if missing or unexpected:
-        raise CheckpointError(
-            f"{weights_path}: tensors do not match a {info.model_type} model with this config; "
-            f"missing {missing}, unexpected {unexpected}"
-        )
-    for name, tensor in tensors.items():
-        if tensor.shape != expected[name].shape or tensor.dtype != expected[name].dtype:
-            raise CheckpointError(
-                f"{weights_path}: tensor {name!r} has shape {tuple(tensor.shape)} {tensor.dtype}, "
-                f"the config implies {tuple(expected[name].shape)} {expected[name].dtype}"
-            )
-    _check_values(tensors, list(expected), weights_path)
+    tensors = read_weights(
+        weights_path,
+        document["weights_sha256"],
+        skeleton.state_dict(),
+        f"a {info.model_type} model with this config",
+        config_path,
+    )
     # Built for real only now: its tensors are exactly those of the (existing, checked) file.
     model = cls(config)  # type: ignore[call-arg]
     model.load_state_dict(tensors, strict=True)

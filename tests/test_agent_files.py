@@ -174,7 +174,8 @@ def test_a_nan_weight_is_refused_naming_the_tensor(agent_dir: Path) -> None:
     tensors = load_file(str(agent_dir / "policy.safetensors"))
     tensors["action_net.weight"][2, 7] = float("nan")
     _rewrite_weights(agent_dir, tensors)
-    with pytest.raises(AgentFileError, match=r"tensor 'action_net\.weight' holds NaN"):
+    nan = r"tensor 'action_net\.weight' holds 1 non-finite value\(s\) \(NaN or ±inf\)"
+    with pytest.raises(AgentFileError, match=nan):
         SB3Agent(agent_dir)
 
 

@@ -433,30 +433,17 @@ def run_episode(task: EpisodeTask) -> EpisodeOutcome:
         (``status="failed"``).
     """
     started = time.perf_counter()
-    fields = _row_fields(task)
+    outcome = EpisodeOutcome(task=task, status="failed", fields=_row_fields(task))
     try:
         _prepare_process(task.seed)
-        trace, video = _simulate(task, fields)
+        outcome.trace, outcome.video = _simulate(task, outcome.fields)
+        outcome.status = "ok"
     except Exception:
-        error = traceback.format_exc()
+        outcome.error = traceback.format_exc()
     except SystemExit as exit_:
-        error = (
+        outcome.error = (
             f"the episode called sys.exit({exit_.code!r}) (the agent or the env tried to end the "
             "process):\n" + traceback.format_exc()
         )
-    else:
-        return EpisodeOutcome(
-            task=task,
-            status="ok",
-            fields=fields,
-            trace=trace,
-            wall_s=time.perf_counter() - started,
-            video=video,
-        )
-    return EpisodeOutcome(
-        task=task,
-        status="failed",
-        fields=fields,
-        error=error,
-        wall_s=time.perf_counter() - started,
-    )
+    outcome.wall_s = time.perf_counter() - started
+    return outcome
