@@ -100,7 +100,7 @@ def save_checkpoint(
     Returns:
         The directory.
     """
-    from scalenet_sim import __version__
+    from scalenet_sim._version import __version__
 
     directory = Path(directory)
     config_path, weights_path = directory / CONFIG_FILE, directory / WEIGHTS_FILE

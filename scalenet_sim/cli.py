@@ -6,6 +6,8 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+from scalenet_sim.cliargs import add_dataclass_arguments, dataclass_kwargs, field_help
+
 __all__ = ["main"]
 
 
@@ -22,40 +24,10 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
-def _pair(kind: type) -> object:
-    def parse(text: str) -> tuple:
-        parts = text.split(",")
-        if len(parts) == 1:
-            parts = parts * 2
-        if len(parts) != 2:
-            raise argparse.ArgumentTypeError(f"expected LO,HI or a single value; got {text!r}")
-        try:
-            return (kind(parts[0]), kind(parts[1]))
-        except ValueError:
-            raise argparse.ArgumentTypeError(
-                f"expected {kind.__name__} values LO,HI; got {text!r}"
-            ) from None
-
-    return parse
-
-
 def _generate_data(args: argparse.Namespace) -> int:
     from scalenet_sim.data.generate import GenerationConfig, generate_dataset
 
-    fields = {
-        "env_id": args.env,
-        "rollouts": args.rollouts,
-        "seed": args.seed,
-        "duration": args.duration,
-        "simulation_frequency": args.simulation_frequency,
-        "vehicles_count": args.vehicles_count,
-        "vehicles_density": args.vehicles_density,
-        "lanes_count": args.lanes_count,
-        "congested_fraction": args.congested_fraction,
-        "congested_speed": args.congested_speed,
-        "congested_density": args.congested_density,
-    }
-    config = GenerationConfig(**{k: v for k, v in fields.items() if v is not None})
+    config = GenerationConfig(**dataclass_kwargs(GenerationConfig, args))
     manifest = generate_dataset(
         config, args.out, workers=args.workers, progress=not args.no_progress
     )
@@ -73,20 +45,11 @@ def _train(args: argparse.Namespace) -> int:
 
     from scalenet_sim.training import TrainConfig, train
 
-    overrides = json.loads(args.model_config) if args.model_config else {}
     config = TrainConfig(
-        data=args.data,
-        model=args.model,
-        model_config=overrides,
+        **dataclass_kwargs(TrainConfig, args),
+        # the adapters of _add_train: one flag per phase, a repeatable flag
         epochs=(args.epochs, args.epochs2),
         lr=(args.lr, args.lr2),
-        decay=args.decay,
-        batch_size=args.batch_size,
-        epoch_windows=args.epoch_windows,
-        balance=args.balance,
-        include_crash=args.include_crash,
-        seed=args.seed,
-        device=args.device,
         init_from=tuple(args.init_from) if args.init_from else None,
     )
     result = train(config, args.out, resume=args.resume, progress=not args.no_progress)
@@ -126,21 +89,7 @@ def _import_ngsim(args: argparse.Namespace) -> int:
 def _train_agent(args: argparse.Namespace) -> int:
     from agents.rl import TrainAgentConfig, train_agent
 
-    fields = {
-        "algo": args.algo,
-        "obs": args.obs,
-        "predictor": args.predictor,
-        "total_timesteps": args.timesteps,
-        "n_envs": args.n_envs,
-        "seed": args.seed,
-        "duration": args.duration,
-        "vehicles_count": args.vehicles_count,
-        "vehicles_density": args.vehicles_density,
-        "eval_freq": args.eval_freq,
-        "eval_episodes": args.eval_episodes,
-        "device": args.device,
-    }
-    config = TrainAgentConfig(**{k: v for k, v in fields.items() if v is not None})
+    config = TrainAgentConfig(**dataclass_kwargs(TrainAgentConfig, args))
     path = train_agent(
         config, args.out, progress=not args.no_progress, vec_env=args.vec_env, resume=args.resume
     )
@@ -242,17 +191,7 @@ def _report(args: argparse.Namespace) -> int:
     return 1 if failed else 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of every sub-command."""
-    from scalenet_sim import __version__
-
-    parser = argparse.ArgumentParser(
-        prog="scalenet-sim",
-        description="SCALE-Net trajectory prediction for highway-env agents.",
-    )
-    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
-    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-
+def _add_demo(commands: argparse._SubParsersAction) -> None:
     demo = commands.add_parser(
         "demo",
         help="record a real highway-env scene, build its graph, predict 4 s, score against truth",
@@ -274,39 +213,29 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--seed", type=int, default=0, help="reset seed")
     demo.set_defaults(handler=_demo)
 
+
+def _add_generate_data(commands: argparse._SubParsersAction) -> None:
+    from scalenet_sim.data.generate import GenerationConfig
+
     gen = commands.add_parser(
         "generate-data",
         help="simulate highway-env rollouts on the 0.5 s grid into a dataset directory",
         description=(
             "Simulates highway-env episodes in which every vehicle drives by IDM + MOBIL, with "
             "traffic drawn per episode, and records every vehicle on the 0.5 s grid. Resumable: "
-            "rerun the same command to finish an interrupted run. Unset options take the "
-            "defaults of scalenet_sim.data.generate.GenerationConfig."
+            "rerun the same command to finish an interrupted run. The dataset options are the "
+            "fields of scalenet_sim.data.generate.GenerationConfig."
         ),
     )
     gen.add_argument("--out", required=True, help="dataset directory")
-    gen.add_argument(
-        "--env", help="highway-v0 (default), highway-fast-v0, merge-v0, exit-v0, roundabout-v0"
-    )
-    gen.add_argument("--rollouts", type=int, help="number of episodes")
-    gen.add_argument("--seed", type=int, help="seed of rollout 0 (rollout i uses seed + i)")
-    gen.add_argument("--duration", type=float, help="episode length [s]")
-    gen.add_argument("--simulation-frequency", type=int, help="[Hz], even")
-    gen.add_argument("--vehicles-count", type=_pair(int), metavar="LO,HI")
-    gen.add_argument("--vehicles-density", type=_pair(float), metavar="LO,HI")
-    gen.add_argument("--lanes-count", type=_pair(int), metavar="LO,HI")
-    gen.add_argument("--congested-fraction", type=float, help="fraction of congested episodes")
-    gen.add_argument(
-        "--congested-speed",
-        type=_pair(float),
-        metavar="LO,HI",
-        help="target speeds [m/s] in congested episodes",
-    )
-    gen.add_argument("--congested-density", type=_pair(float), metavar="LO,HI")
+    group = gen.add_argument_group("dataset (GenerationConfig)")
+    add_dataclass_arguments(group, GenerationConfig, rename={"env_id": "--env"})
     gen.add_argument("--workers", type=int, default=1, help="parallel processes")
     gen.add_argument("--no-progress", action="store_true", help="no progress bar")
     gen.set_defaults(handler=_generate_data)
 
+
+def _add_import_ngsim(commands: argparse._SubParsersAction) -> None:
     ng = commands.add_parser(
         "import-ngsim",
         help="convert NGSIM trajectory CSV files into a dataset split (metres, 0.5 s grid)",
@@ -317,6 +246,11 @@ def build_parser() -> argparse.ArgumentParser:
     ng.add_argument("--segment", type=float, default=60.0, help="seconds per rollout")
     ng.set_defaults(handler=_import_ngsim)
 
+
+def _add_train(commands: argparse._SubParsersAction) -> None:
+    from scalenet_sim.models import MODEL_TYPES
+    from scalenet_sim.training import TrainConfig
+
     tr = commands.add_parser(
         "train",
         help="train SCALE-Net, V-LSTM or CS-LSTM on a generated dataset",
@@ -324,33 +258,59 @@ def build_parser() -> argparse.ArgumentParser:
             "RMSE loss of eqs. 9-10, Adam in two phases with Keras-style time-based decay "
             "(lr_i = lr / (1 + decay * i)), validation each epoch, best and last checkpoints, "
             "CSV and TensorBoard logs. Several processes: torchrun --nproc_per_node=K -m "
-            "scalenet_sim.cli train ... (gloo on the CPU, NCCL on GPUs)."
+            "scalenet_sim.cli train ... (gloo on the CPU, NCCL on GPUs). The run options are the "
+            "fields of scalenet_sim.training.TrainConfig."
         ),
     )
-    tr.add_argument("--data", required=True, help="dataset directory")
     tr.add_argument("--out", required=True, help="output directory (must be empty unless --resume)")
-    tr.add_argument("--model", default="scalenet", choices=["scalenet", "vlstm", "cslstm"])
-    tr.add_argument("--model-config", help="JSON object of model config overrides")
-    tr.add_argument("--epochs", type=int, default=100, help="epochs of phase 1 (paper: 100)")
-    tr.add_argument("--epochs2", type=int, default=50, help="epochs of phase 2 (paper: 50)")
-    tr.add_argument("--lr", type=float, default=0.0011, help="phase-1 learning rate")
-    tr.add_argument("--lr2", type=float, default=1e-4, help="phase-2 learning rate")
-    tr.add_argument("--decay", type=float, default=1e-4, help="time-based decay per iteration")
-    tr.add_argument("--batch-size", type=int, default=64)
-    tr.add_argument("--epoch-windows", type=int, help="training windows per epoch")
-    tr.add_argument("--balance", default="oversample", choices=["none", "oversample", "downsample"])
-    tr.add_argument("--include-crash", action="store_true", help="train on crash windows too")
-    tr.add_argument("--seed", type=int, default=0)
-    tr.add_argument("--device", default="cpu", help="cpu or cuda")
-    tr.add_argument(
+    run = tr.add_argument_group("run (TrainConfig)")
+    add_dataclass_arguments(
+        run,
+        TrainConfig,
+        skip=("epochs", "lr", "init_from"),
+        choices={"model": tuple(MODEL_TYPES)},
+    )
+    # Adapters: the flags users know give each phase of the tuple fields `epochs` and `lr` a flag
+    # of its own, and `init_from` (a path or a tuple of paths) is a repeatable flag.
+    epochs, lr = TrainConfig.epochs, TrainConfig.lr
+    run.add_argument(
+        "--epochs",
+        type=int,
+        default=epochs[0],
+        help=f"epochs of phase 1 (the paper: 100) (default: {epochs[0]})",
+    )
+    run.add_argument(
+        "--epochs2",
+        type=int,
+        default=epochs[1],
+        help=f"epochs of phase 2 (the paper: 50) (default: {epochs[1]})",
+    )
+    run.add_argument(
+        "--lr",
+        type=float,
+        default=lr[0],
+        help=f"initial learning rate of phase 1 (default: {lr[0]})",
+    )
+    run.add_argument(
+        "--lr2",
+        type=float,
+        default=lr[1],
+        help=f"initial learning rate of phase 2 (default: {lr[1]})",
+    )
+    run.add_argument(
         "--init-from",
         action="append",
-        help="start from this checkpoint's matching weights (e.g. SCALE-Net from a trained "
-        "V-LSTM); repeat to apply several in order",
+        metavar="CHECKPOINT",
+        help=f"{field_help(TrainConfig, 'init_from')} Repeat the flag for several; e.g. SCALE-Net "
+        "from a trained V-LSTM.",
     )
     tr.add_argument("--resume", action="store_true", help="continue from OUT/state.pt")
-    tr.add_argument("--no-progress", action="store_true")
+    tr.add_argument("--no-progress", action="store_true", help="no progress bar")
     tr.set_defaults(handler=_train)
+
+
+def _add_train_agent(commands: argparse._SubParsersAction) -> None:
+    from agents.rl_config import TrainAgentConfig
 
     ta = commands.add_parser(
         "train-agent",
@@ -362,29 +322,20 @@ def build_parser() -> argparse.ArgumentParser:
             "policy.safetensors + config.json (loading never unpickles), the best evaluation "
             "the same way in best/, Monitor logs, TensorBoard logs and training_curve.png; "
             "checkpoint.zip + checkpoint.json (signed digests) at every evaluation for --resume, "
-            "which loads only checkpoints this user's own training signed."
+            "which loads only checkpoints this user's own training signed. The run options are "
+            "the fields of agents.rl.TrainAgentConfig."
         ),
     )
-    ta.add_argument("--algo", default="ppo", choices=["ppo", "dqn"])
-    ta.add_argument(
-        "--obs", default="graph+predictions", choices=["kinematics", "graph", "graph+predictions"]
-    )
-    ta.add_argument("--predictor", help="predictions in the observation (default scalenet)")
-    ta.add_argument("--timesteps", type=int, help="total environment steps (default 20000)")
-    ta.add_argument("--n-envs", type=int, help="parallel training envs (default 2)")
-    ta.add_argument("--vec-env", default="subproc", choices=["subproc", "dummy"])
-    ta.add_argument("--seed", type=int)
-    ta.add_argument("--duration", type=int, help="episode length [s] (default 30)")
-    ta.add_argument("--vehicles-count", type=_pair(int), help="LO,HI (default 10,30)")
-    ta.add_argument("--vehicles-density", type=_pair(float), help="LO,HI (default 0.5,2.5)")
-    ta.add_argument("--eval-freq", type=int, help="steps between evaluations (default 2000)")
-    ta.add_argument("--eval-episodes", type=int, help="episodes per evaluation (default 5)")
-    ta.add_argument("--device", help="cpu or cuda")
     ta.add_argument("--out", required=True, help="output directory")
+    run = ta.add_argument_group("run (TrainAgentConfig)")
+    add_dataclass_arguments(run, TrainAgentConfig, rename={"total_timesteps": "--timesteps"})
+    ta.add_argument("--vec-env", default="subproc", choices=["subproc", "dummy"])
     ta.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.zip")
-    ta.add_argument("--no-progress", action="store_true")
+    ta.add_argument("--no-progress", action="store_true", help="no progress bar")
     ta.set_defaults(handler=_train_agent)
 
+
+def _add_render(commands: argparse._SubParsersAction) -> None:
     rd = commands.add_parser(
         "render", help="write a short clip of a registered env with the predictions drawn"
     )
@@ -396,6 +347,8 @@ def build_parser() -> argparse.ArgumentParser:
     rd.add_argument("--fps", type=int, default=4)
     rd.set_defaults(handler=_render)
 
+
+def _add_evaluate_predictors(commands: argparse._SubParsersAction) -> None:
     ev = commands.add_parser(
         "evaluate-predictors",
         help="RMSE at 1-4 s, per scene size and per manoeuvre on a dataset split",
@@ -418,6 +371,13 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--plot", help="PNG of RMSE at 4 s against vehicles in the scene")
     ev.set_defaults(handler=_evaluate_predictors)
 
+
+def _add_sweep(commands: argparse._SubParsersAction) -> None:
+    from scalenet_sim.evaluation.config import SweepConfig
+
+    def doc(name: str) -> str:
+        return field_help(SweepConfig, name).replace("%", "%%")
+
     sw = commands.add_parser(
         "sweep",
         help="closed-loop density sweep: agents x envs x densities x episodes, with CIs and plots",
@@ -426,7 +386,8 @@ def build_parser() -> argparse.ArgumentParser:
             "(every agent meets the same seeds), scores safety, efficiency, comfort, traffic and "
             "the predictions the agent was given, and writes episodes.csv, summary.csv, "
             "report.md and plots to --out. Resumable: rerun the same command to finish a sweep. "
-            "Flags override the CONFIG file's settings."
+            "Flags override the CONFIG file's settings (the fields of "
+            "scalenet_sim.evaluation.SweepConfig)."
         ),
     )
     sw.add_argument(
@@ -438,12 +399,14 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument(
         "--quick", action="store_true", help="the shipped quick sweep (≤ 10 min, 2 cores)"
     )
+    # The flags are not generated from SweepConfig: they override a TOML file's settings (unset
+    # means "the file's"), and lists are comma-separated text.
     sw.add_argument("--env", help="comma-separated env ids, with or without scalenet_sim/")
-    sw.add_argument("--agents", help="comma-separated agent names (agents.agent_names())")
-    sw.add_argument("--densities", help="comma-separated vehicles_density values ('' for none)")
-    sw.add_argument("--episodes", type=int, help="episodes per (env, agent, density)")
-    sw.add_argument("--seed", type=int, help="sweep seed (episode seeds derive from it)")
-    sw.add_argument("--video", help="comma-separated episode indices to record as GIFs")
+    sw.add_argument("--agents", help=f"comma-separated. {doc('agents')}")
+    sw.add_argument("--densities", help=f"comma-separated ('' for none). {doc('densities')}")
+    sw.add_argument("--episodes", type=int, help=doc("episodes"))
+    sw.add_argument("--seed", type=int, help=doc("seed"))
+    sw.add_argument("--video", help=f"comma-separated. {doc('videos')}")
     sw.add_argument("--workers", type=int, default=1, help="parallel episodes (default 1)")
     sw.add_argument("--backend", default="local", choices=["local", "ray"])
     sw.add_argument("--address", help="Ray cluster address (default: a local Ray instance)")
@@ -454,11 +417,37 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--no-progress", action="store_true", help="no progress bar")
     sw.set_defaults(handler=_sweep)
 
+
+def _add_report(commands: argparse._SubParsersAction) -> None:
     rp = commands.add_parser(
         "report", help="rebuild summary.csv, report.md and the plots of a sweep folder"
     )
     rp.add_argument("dir", help="a sweep's --out folder")
     rp.set_defaults(handler=_report)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of every sub-command (each added by its ``_add_<command>``)."""
+    from scalenet_sim._version import __version__
+
+    parser = argparse.ArgumentParser(
+        prog="scalenet-sim",
+        description="SCALE-Net trajectory prediction for highway-env agents.",
+    )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for add in (
+        _add_demo,
+        _add_generate_data,
+        _add_import_ngsim,
+        _add_train,
+        _add_train_agent,
+        _add_render,
+        _add_evaluate_predictors,
+        _add_sweep,
+        _add_report,
+    ):
+        add(commands)
     return parser
 
 

@@ -70,7 +70,11 @@ Balance = Literal["none", "oversample", "downsample"]
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """A training run (recorded next to its outputs)."""
+    """A training run (recorded next to its outputs).
+
+    ``init_from=(scalenet_ckpt, vlstm_ckpt)`` takes the EGCN from the first checkpoint and the
+    LSTMs and MLP from the second.
+    """
 
     data: str
     """Dataset directory (``scalenet-sim generate-data``)."""
@@ -103,9 +107,7 @@ class TrainConfig:
     device: str = "cpu"
     """``cpu`` or ``cuda`` (``cuda:<rank>`` under torchrun)."""
     init_from: str | tuple[str, ...] | None = None
-    """Checkpoint directories whose matching weights start the run, applied in order
-    (:func:`warm_start`): ``(scalenet_ckpt, vlstm_ckpt)`` takes the EGCN from the first and the
-    LSTMs and MLP from the second."""
+    """Checkpoints whose matching weights start the run, applied in order (:func:`warm_start`)."""
 
     def __post_init__(self) -> None:
         problems = []
@@ -411,31 +413,13 @@ def train(
     Returns:
         ``{"best_val_rmse": …, "best_epoch": …, "epochs_done": …, "wall_s": …}``.
     """
-    distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1
-    if distributed and not dist.is_initialized():
-        backend = "nccl" if config.device.startswith("cuda") else "gloo"
-        dist.init_process_group(backend)
-    rank, world = _world()
-    device = torch.device(config.device)
-    if device.type == "cuda" and distributed:
-        device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+    distributed, device = _init_processes(config)
+    rank, _ = _world()
     out = Path(out)
-    state_path = out / "state.pt"
     sources = [] if resume else config.init_paths()  # a resumed run never reads them again
-    for path in sources:
-        if not Path(path).exists():
-            raise FileNotFoundError(f"init_from {path!r} does not exist (a checkpoint directory)")
-    random.seed(config.seed)
-    torch.manual_seed(config.seed)
     # Built (and warm-started) before anything is written, so a refused warm start leaves no
     # folder behind; the datasets below draw nothing from torch's generator.
-    model = build_model(config.model, config.model_config or None)
-    loaded = [load_checkpoint(path) for path in sources]
-    for path, (network, _) in zip(sources, loaded, strict=True):
-        try:
-            warm_start(model, network)
-        except ValueError as error:
-            raise ValueError(f"init_from {path}: {error}") from error
+    model, loaded = _initial_model(config, sources)
     # Opened before anything is written, so a bad --data leaves no folder behind either.
     train_set = WindowDataset(
         config.data, "train", config.include_crash, config.stride, config.radius
@@ -447,138 +431,261 @@ def train(
     restart = _never_checkpointed(out, config)
     resume = resume and not restart
     if rank == 0:
-        if resume and not state_path.exists():
-            raise FileNotFoundError(f"nothing to resume: {state_path} does not exist")
-        if not resume and out.exists() and not out.is_dir():
-            raise FileExistsError(f"{out} is a file; --out must be a directory")
-        if not resume and not restart and out.exists() and any(out.iterdir()):
-            raise FileExistsError(
-                f"{out} is not empty ({', '.join(sorted(p.name for p in out.iterdir())[:5])}); "
-                "pass resume=True to continue the run it holds, or choose another directory"
-            )
-        out.mkdir(parents=True, exist_ok=True)
-        recorded = out / "train_config.json"
-        if resume and json.loads(recorded.read_text()) != config.to_dict():
-            raise ValueError(f"{recorded} differs from the requested config; cannot resume")
-        recorded.write_text(json.dumps(config.to_dict(), indent=2) + "\n")
-        if sources:
-            # What the run started from, recorded now: the sources may be replaced later.
-            provenance = [
-                _source_provenance(path, info)
-                for path, (_, info) in zip(sources, loaded, strict=True)
-            ]
-            (out / WARM_START_FILE).write_text(json.dumps(provenance, indent=2) + "\n")
-
-    val_rng = np.random.default_rng(config.seed + 1)
-    val_indices = np.arange(len(val_set))
-    if config.max_val_windows and len(val_indices) > config.max_val_windows:
-        val_indices = np.sort(val_rng.choice(val_indices, config.max_val_windows, replace=False))
+        _start_out(out, config, resume, restart, list(zip(sources, loaded, strict=True)))
+    val_indices = _validation_subset(config, len(val_set))
 
     model = model.to(device)
     wrapped: torch.nn.Module = model
     if distributed:
         wrapped = torch.nn.parallel.DistributedDataParallel(model)
-    epoch, best, best_epoch, phase_step, current_phase = 0, math.inf, -1, 0, 0
+    run = _RunState()
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr[0])
     if resume:
-        state = torch.load(state_path, map_location=device, weights_only=True)
-        model.load_state_dict(state["model"])
-        epoch, best, best_epoch = state["epoch"], state["best"], state["best_epoch"]
-        phase_step, current_phase = state["phase_step"], state["phase"]
-        optimizer.load_state_dict(state["optimizer"])
-        torch.set_rng_state(state["torch_rng"])
-
+        run = _restore(out / _STATE_FILE, model, optimizer, device)
     writer = None
     if rank == 0:
         from torch.utils.tensorboard import SummaryWriter
 
         writer = SummaryWriter(str(out / "tensorboard"))
-    total_epochs = sum(config.epochs)
     started = time.time()
-    log_path = out / "log.csv"
-    while epoch < total_epochs:
-        phase = 0 if epoch < config.epochs[0] else 1
-        if phase != current_phase:
+    while run.epoch < sum(config.epochs):
+        phase = 0 if run.epoch < config.epochs[0] else 1
+        if phase != run.phase:
             # Second phase: a fresh Adam (the paper trains "twice"), its own decay clock.
             optimizer = torch.optim.Adam(model.parameters(), lr=config.lr[1])
-            phase_step, current_phase = 0, phase
-        rng = np.random.default_rng([config.seed, epoch])
-        indices = epoch_indices(train_set.maneuver, config.balance, config.epoch_windows, rng)
-        indices = indices[rank::world]
-        n_batches = len(indices) // config.batch_size
-        model.train()
-        losses = []
-        bar = _bar(n_batches, f"epoch {epoch + 1}/{total_epochs}", progress and rank == 0)
-        for batch in _batches(
-            train_set, indices[: n_batches * config.batch_size], config.batch_size, config.radius
-        ):
-            lr = config.lr[phase] / (1.0 + config.decay * phase_step)
-            for group in optimizer.param_groups:
-                group["lr"] = lr
-            scene = batch.scene.to(device)
-            predicted = wrapped(scene)
-            loss = rmse_loss(predicted, _to(batch, device))
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
-            phase_step += 1
-            losses.append(float(loss.detach()))
-            bar.update(1)
-            bar.set_postfix(loss=f"{losses[-1]:.3f}")
-        bar.close()
-        epoch += 1
+            run.phase_step, run.phase = 0, phase
+        losses, lr = _train_epoch(
+            config, wrapped, optimizer, train_set, run, device, progress and rank == 0
+        )
+        run.epoch += 1
         if rank == 0:
+            assert writer is not None
             model.eval()
             metrics = evaluate(model, val_set, val_indices)
-            val = metrics["rmse_all"]
-            meta = {
-                "train_config": config.to_dict(),
-                "epoch": epoch,
-                "val": metrics,
-                "wall_s": time.time() - started,
-            }
-            save_checkpoint(model, out / "last", metadata=meta, overwrite=True)
-            if val < best:
-                best, best_epoch = val, epoch
-                save_checkpoint(model, out / "best", metadata=meta, overwrite=True)
-            row = {
-                "epoch": epoch,
-                "phase": phase + 1,
-                "lr": lr if losses else float("nan"),
-                "train_loss": float(np.mean(losses)) if losses else float("nan"),
-                "val_rmse": val,
-                **{f"val_rmse_{k}": v for k, v in metrics["rmse"].items()},
-                "wall_s": time.time() - started,
-            }
-            _append_csv(log_path, row)
-            assert writer is not None
-            for key, value in row.items():
-                if key != "epoch":
-                    writer.add_scalar(key, value, epoch)
-            writer.flush()
-            state = {
-                "model": model.state_dict(),
-                "optimizer": optimizer.state_dict(),
-                "epoch": epoch,
-                "best": best,
-                "best_epoch": best_epoch,
-                "phase_step": phase_step,
-                "phase": current_phase,
-                "torch_rng": torch.get_rng_state(),
-            }
-            tmp = state_path.with_suffix(".pt.tmp")
-            torch.save(state, tmp)
-            os.replace(tmp, state_path)
+            _save_epoch(out, config, model, metrics, run, started)
+            _log_epoch(out, writer, run, metrics, losses, lr, started)
+            _save_state(out / _STATE_FILE, model, optimizer, run)
         if distributed:
             dist.barrier()
     if writer is not None:
         writer.close()
     return {
-        "best_val_rmse": best,
-        "best_epoch": best_epoch,
-        "epochs_done": epoch,
+        "best_val_rmse": run.best,
+        "best_epoch": run.best_epoch,
+        "epochs_done": run.epoch,
         "wall_s": time.time() - started,
     }
+
+
+#: Optimiser, scheduler, epoch and random states of a run, to resume it.
+_STATE_FILE = "state.pt"
+
+
+@dataclass
+class _RunState:
+    """Where a run stands; saved in ``state.pt`` after every epoch (with the model and Adam)."""
+
+    epoch: int = 0
+    """Epochs done."""
+    best: float = math.inf
+    """Lowest validation RMSE so far [m]."""
+    best_epoch: int = -1
+    """The epoch that reached it."""
+    phase_step: int = 0
+    """Iterations of the current phase: the clock of the time-based decay."""
+    phase: int = 0
+    """The current phase (0 or 1)."""
+
+
+def _init_processes(config: TrainConfig) -> tuple[bool, torch.device]:
+    """Join the process group under torchrun; ``(distributed, this process's device)``."""
+    distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1
+    if distributed and not dist.is_initialized():
+        backend = "nccl" if config.device.startswith("cuda") else "gloo"
+        dist.init_process_group(backend)
+    device = torch.device(config.device)
+    if device.type == "cuda" and distributed:
+        device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+    return distributed, device
+
+
+def _initial_model(
+    config: TrainConfig, sources: Sequence[str]
+) -> tuple[torch.nn.Module, list[tuple[torch.nn.Module, Any]]]:
+    """Seed, build the model and warm-start it from ``sources``: ``(model, loaded checkpoints)``."""
+    for path in sources:
+        if not Path(path).exists():
+            raise FileNotFoundError(f"init_from {path!r} does not exist (a checkpoint directory)")
+    random.seed(config.seed)
+    torch.manual_seed(config.seed)
+    model = build_model(config.model, config.model_config or None)
+    loaded = [load_checkpoint(path) for path in sources]
+    for path, (network, _) in zip(sources, loaded, strict=True):
+        try:
+            warm_start(model, network)
+        except ValueError as error:
+            raise ValueError(f"init_from {path}: {error}") from error
+    return model, loaded
+
+
+def _start_out(
+    out: Path, config: TrainConfig, resume: bool, restart: bool, sources: list[tuple[str, Any]]
+) -> None:
+    """Check ``out`` (empty, or this run's to resume or restart); record the config and sources."""
+    state_path = out / _STATE_FILE
+    if resume and not state_path.exists():
+        raise FileNotFoundError(f"nothing to resume: {state_path} does not exist")
+    if not resume and out.exists() and not out.is_dir():
+        raise FileExistsError(f"{out} is a file; --out must be a directory")
+    if not resume and not restart and out.exists() and any(out.iterdir()):
+        raise FileExistsError(
+            f"{out} is not empty ({', '.join(sorted(p.name for p in out.iterdir())[:5])}); "
+            "pass resume=True to continue the run it holds, or choose another directory"
+        )
+    out.mkdir(parents=True, exist_ok=True)
+    recorded = out / "train_config.json"
+    if resume and json.loads(recorded.read_text()) != config.to_dict():
+        raise ValueError(f"{recorded} differs from the requested config; cannot resume")
+    recorded.write_text(json.dumps(config.to_dict(), indent=2) + "\n")
+    if sources:
+        # What the run started from, recorded now: the sources may be replaced later.
+        provenance = [_source_provenance(path, info) for path, (_, info) in sources]
+        (out / WARM_START_FILE).write_text(json.dumps(provenance, indent=2) + "\n")
+
+
+def _validation_subset(config: TrainConfig, size: int) -> np.ndarray:
+    """The validation windows of every epoch: all, or a seeded subset of ``max_val_windows``."""
+    val_rng = np.random.default_rng(config.seed + 1)
+    val_indices = np.arange(size)
+    if config.max_val_windows and len(val_indices) > config.max_val_windows:
+        val_indices = np.sort(val_rng.choice(val_indices, config.max_val_windows, replace=False))
+    return val_indices
+
+
+def _restore(
+    path: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer, device: torch.device
+) -> _RunState:
+    """Load ``state.pt`` into the model, the optimiser and torch's generator."""
+    state = torch.load(path, map_location=device, weights_only=True)
+    model.load_state_dict(state["model"])
+    run = _RunState(
+        epoch=state["epoch"],
+        best=state["best"],
+        best_epoch=state["best_epoch"],
+        phase_step=state["phase_step"],
+        phase=state["phase"],
+    )
+    optimizer.load_state_dict(state["optimizer"])
+    torch.set_rng_state(state["torch_rng"])
+    return run
+
+
+def _train_epoch(
+    config: TrainConfig,
+    wrapped: torch.nn.Module,
+    optimizer: torch.optim.Optimizer,
+    train_set: WindowDataset,
+    run: _RunState,
+    device: torch.device,
+    progress: bool,
+) -> tuple[list[float], float]:
+    """One epoch over this process's shard of the epoch's windows: ``(losses, last lr)``.
+
+    Advances ``run.phase_step`` (the decay clock) once per batch; the lr is NaN without batches.
+    """
+    rank, world = _world()
+    rng = np.random.default_rng([config.seed, run.epoch])
+    indices = epoch_indices(train_set.maneuver, config.balance, config.epoch_windows, rng)
+    indices = indices[rank::world]
+    n_batches = len(indices) // config.batch_size
+    wrapped.train()
+    losses: list[float] = []
+    lr = float("nan")
+    bar = _bar(n_batches, f"epoch {run.epoch + 1}/{sum(config.epochs)}", progress)
+    for batch in _batches(
+        train_set, indices[: n_batches * config.batch_size], config.batch_size, config.radius
+    ):
+        lr = config.lr[run.phase] / (1.0 + config.decay * run.phase_step)
+        for group in optimizer.param_groups:
+            group["lr"] = lr
+        scene = batch.scene.to(device)
+        predicted = wrapped(scene)
+        loss = rmse_loss(predicted, _to(batch, device))
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        run.phase_step += 1
+        losses.append(float(loss.detach()))
+        bar.update(1)
+        bar.set_postfix(loss=f"{losses[-1]:.3f}")
+    bar.close()
+    return losses, lr
+
+
+def _save_epoch(
+    out: Path,
+    config: TrainConfig,
+    model: torch.nn.Module,
+    metrics: dict[str, Any],
+    run: _RunState,
+    started: float,
+) -> None:
+    """Checkpoint ``last/`` every epoch and ``best/`` at a new lowest validation RMSE."""
+    meta = {
+        "train_config": config.to_dict(),
+        "epoch": run.epoch,
+        "val": metrics,
+        "wall_s": time.time() - started,
+    }
+    save_checkpoint(model, out / "last", metadata=meta, overwrite=True)
+    if metrics["rmse_all"] < run.best:
+        run.best, run.best_epoch = metrics["rmse_all"], run.epoch
+        save_checkpoint(model, out / "best", metadata=meta, overwrite=True)
+
+
+def _log_epoch(
+    out: Path,
+    writer: Any,
+    run: _RunState,
+    metrics: dict[str, Any],
+    losses: list[float],
+    lr: float,
+    started: float,
+) -> None:
+    """One row of ``log.csv`` and the same scalars in TensorBoard."""
+    row = {
+        "epoch": run.epoch,
+        "phase": run.phase + 1,
+        "lr": lr if losses else float("nan"),
+        "train_loss": float(np.mean(losses)) if losses else float("nan"),
+        "val_rmse": metrics["rmse_all"],
+        **{f"val_rmse_{k}": v for k, v in metrics["rmse"].items()},
+        "wall_s": time.time() - started,
+    }
+    _append_csv(out / "log.csv", row)
+    for key, value in row.items():
+        if key != "epoch":
+            writer.add_scalar(key, value, run.epoch)
+    writer.flush()
+
+
+def _save_state(
+    path: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer, run: _RunState
+) -> None:
+    """Write ``state.pt`` atomically (a temporary name, then a rename)."""
+    state = {
+        "model": model.state_dict(),
+        "optimizer": optimizer.state_dict(),
+        "epoch": run.epoch,
+        "best": run.best,
+        "best_epoch": run.best_epoch,
+        "phase_step": run.phase_step,
+        "phase": run.phase,
+        "torch_rng": torch.get_rng_state(),
+    }
+    tmp = path.with_suffix(".pt.tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, path)
 
 
 WARM_START_FILE = "warm_start.json"
@@ -589,7 +696,7 @@ _START_FILES = ("train_config.json", WARM_START_FILE)
 def _never_checkpointed(out: Path, config: TrainConfig) -> bool:
     """``out`` holds only the start of this very run: its config, no checkpoint, no log."""
     recorded = out / "train_config.json"
-    if not out.is_dir() or not recorded.is_file() or (out / "state.pt").exists():
+    if not out.is_dir() or not recorded.is_file() or (out / _STATE_FILE).exists():
         return False
     if {p.name for p in out.iterdir()} - {*_START_FILES, "tensorboard"}:
         return False

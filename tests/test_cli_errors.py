@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -43,9 +44,13 @@ def test_cli_errors_name_the_flag_and_never_touch_a_file(tmp_path, capsys) -> No
 
 @pytest.mark.slow
 def test_a_wheel_ships_the_sweeps_checkpoints_and_agents(tmp_path) -> None:
+    # built from a copy: setuptools writes build/ and *.egg-info into the source tree
+    source = tmp_path / "source"
+    ignore = shutil.ignore_patterns(".venv", ".git", "build", "data", "runs", "*.egg-info")
+    shutil.copytree(ROOT, source, ignore=ignore)
     out = subprocess.run(
         [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
-         "-w", str(tmp_path), str(ROOT)],
+         "-w", str(tmp_path), str(source)],
         capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert out.returncode == 0, out.stderr

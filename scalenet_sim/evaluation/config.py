@@ -222,14 +222,79 @@ _FIELD_DOCS = {
 }
 
 #: The default per-episode wall-clock limit: this many seconds per simulated second, and at
-#: least MIN_EPISODE_TIMEOUT. The slowest episodes measured on this project's 2-core machines
-#: ran at about 4 s per simulated second (the oracle planner at density 2.5: 173 s for a 40 s
-#: episode), so the default leaves a margin of about 5x before calling an episode blocked.
+#: least MIN_EPISODE_TIMEOUT — a margin over the slowest episodes measured before an episode is
+#: called blocked (the measurement: README, "Closed-loop evaluation: density sweeps").
 TIMEOUT_PER_SIMULATED_S = 20.0
 MIN_EPISODE_TIMEOUT = 300.0  # [s]
 _FALLBACK_DURATION = 60.0  # [s] simulated, for a scenario without a duration setting
 #: Fields that decide nothing about an episode's result and so are not part of the config hash.
 _UNHASHED = ("name", "episode_timeout")
+
+
+def _check_envs(
+    given: Any, densities: tuple[float, ...] | None
+) -> tuple[dict[str, dict[str, Any]], list[str], list[str]]:
+    """Check a sweep's ``envs`` against the env registry: ids, highway-env keys, density axis.
+
+    Every id is normalised (:func:`normalize_env_id`); every env's settings must be keys of its
+    scenario's default config (``envs.registration.check_config_keys``); with a density axis,
+    every env must have ``vehicles_density`` and a ``vehicles_count`` to scale with it.
+
+    Args:
+        given: ``SweepConfig.envs`` as given: a table of id → settings, a list of ids, or an id.
+        densities: the density axis (None or empty: none).
+
+    Returns:
+        ``(short id → a copy of its settings, problems with the ids, problems with the
+        settings)``; :class:`SweepConfig` reports the first before and the second after those of
+        its other fields.
+    """
+    id_problems: list[str] = []
+    envs = given
+    if isinstance(envs, str | list | tuple):
+        envs = {e: {} for e in ([envs] if isinstance(envs, str) else envs)}
+    if not isinstance(envs, dict) or not envs:
+        id_problems.append(f"envs must name at least one env; got {given!r}")
+        envs = {}
+    normalized: dict[str, dict[str, Any]] = {}
+    for env_id, config in envs.items():
+        try:
+            short = normalize_env_id(env_id)
+        except ValueError as error:
+            id_problems.append(str(error))
+            continue
+        if config is None:
+            config = {}
+        if not isinstance(config, dict):
+            id_problems.append(f"envs.{env_id} must be a table of highway-env settings")
+            continue
+        if short in normalized:
+            id_problems.append(f"env {short!r} is listed twice")
+        normalized[short] = copy.deepcopy(dict(config))
+
+    from envs.registration import check_config_keys
+
+    setting_problems: list[str] = []
+    for short, config in normalized.items():
+        defaults = env_defaults(short, base_of_wrappers=True)
+        try:
+            check_config_keys(config, defaults or {}, f"envs.{short}")
+        except ValueError as error:
+            setting_problems.append(str(error))
+    if densities:
+        for short, config in normalized.items():
+            defaults = env_defaults(short)
+            if defaults is None or "vehicles_density" not in defaults:
+                setting_problems.append(
+                    f"env {short!r} has no vehicles_density setting (highway-env honours it "
+                    "in highway-v0, highway-fast-v0 and exit-v0/v1; the other scenarios place "
+                    "a fixed set of vehicles): sweep it in a config with densities = []"
+                )
+            elif "vehicles_count" not in {**defaults, **config}:
+                setting_problems.append(
+                    f"env {short!r} has no vehicles_count to scale with density"
+                )
+    return normalized, id_problems, setting_problems
 
 
 @dataclass(frozen=True)
@@ -278,30 +343,9 @@ class SweepConfig:
     TIMEOUT_PER_SIMULATED_S × the episode's simulated duration)``. Not part of the hash."""
 
     def __post_init__(self) -> None:
+        envs, env_problems, setting_problems = _check_envs(self.envs, self._densities())
+        object.__setattr__(self, "envs", envs)
         problems: list[str] = []
-        envs = self.envs
-        if isinstance(envs, str | list | tuple):
-            envs = {e: {} for e in ([envs] if isinstance(envs, str) else envs)}
-        if not isinstance(envs, dict) or not envs:
-            problems.append(f"envs must name at least one env; got {self.envs!r}")
-            envs = {}
-        normalized: dict[str, dict[str, Any]] = {}
-        for env_id, config in envs.items():
-            try:
-                short = normalize_env_id(env_id)
-            except ValueError as error:
-                problems.append(str(error))
-                continue
-            if config is None:
-                config = {}
-            if not isinstance(config, dict):
-                problems.append(f"envs.{env_id} must be a table of highway-env settings")
-                continue
-            if short in normalized:
-                problems.append(f"env {short!r} is listed twice")
-            normalized[short] = copy.deepcopy(dict(config))
-        object.__setattr__(self, "envs", normalized)
-
         agent_list = (self.agents,) if isinstance(self.agents, str) else tuple(self.agents)
         object.__setattr__(self, "agents", tuple(str(a).strip() for a in agent_list))
         if not self.agents or any(not a for a in self.agents):
@@ -309,9 +353,8 @@ class SweepConfig:
         if len(set(self.agents)) != len(self.agents):
             problems.append(f"agents are listed twice: {list(self.agents)!r}")
 
-        try:
-            densities = tuple(float(d) for d in self.densities)
-        except (TypeError, ValueError):
+        densities = self._densities()
+        if densities is None:
             problems.append(f"densities must be numbers; got {self.densities!r}")
             densities = ()
         object.__setattr__(self, "densities", densities)
@@ -320,6 +363,40 @@ class SweepConfig:
         if len(set(densities)) != len(densities):
             problems.append(f"densities are listed twice: {list(densities)}")
 
+        problems += self._check_numbers()
+        videos = tuple(self.videos)
+        if any(isinstance(v, bool) or not isinstance(v, int) or v < 0 for v in videos):
+            problems.append(f"videos must be episode indices (integers >= 0); got {list(videos)}")
+        object.__setattr__(self, "videos", videos)
+        timeout = self.episode_timeout
+        if timeout is not None:
+            if (
+                isinstance(timeout, bool)
+                or not isinstance(timeout, int | float)
+                or not math.isfinite(timeout)
+                or timeout <= 0
+            ):
+                problems.append(
+                    f"episode_timeout must be a positive number of seconds; got {timeout!r}"
+                )
+            else:
+                object.__setattr__(self, "episode_timeout", float(timeout))
+        if not isinstance(self.name, str) or not self.name:
+            problems.append(f"name must be a non-empty string; got {self.name!r}")
+        problems = env_problems + problems + setting_problems  # the order they have always had
+        if problems:
+            raise ValueError("invalid sweep config: " + "; ".join(problems))
+
+    def _densities(self) -> tuple[float, ...] | None:
+        """``densities`` as floats, or None when they are not numbers."""
+        try:
+            return tuple(float(d) for d in self.densities)
+        except (TypeError, ValueError):
+            return None
+
+    def _check_numbers(self) -> list[str]:
+        """Check the integer and threshold fields (making the thresholds floats); the problems."""
+        problems = []
         for name in ("episodes", "seed", "max_vehicles"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int):
@@ -350,47 +427,7 @@ class SweepConfig:
             )
         else:
             object.__setattr__(self, "hard_brake", float(self.hard_brake))
-        videos = tuple(self.videos)
-        if any(isinstance(v, bool) or not isinstance(v, int) or v < 0 for v in videos):
-            problems.append(f"videos must be episode indices (integers >= 0); got {list(videos)}")
-        object.__setattr__(self, "videos", videos)
-        timeout = self.episode_timeout
-        if timeout is not None:
-            if (
-                isinstance(timeout, bool)
-                or not isinstance(timeout, int | float)
-                or not math.isfinite(timeout)
-                or timeout <= 0
-            ):
-                problems.append(
-                    f"episode_timeout must be a positive number of seconds; got {timeout!r}"
-                )
-            else:
-                object.__setattr__(self, "episode_timeout", float(timeout))
-        if not isinstance(self.name, str) or not self.name:
-            problems.append(f"name must be a non-empty string; got {self.name!r}")
-
-        from envs.registration import check_config_keys
-
-        for short, config in normalized.items():
-            defaults = env_defaults(short, base_of_wrappers=True)
-            try:
-                check_config_keys(config, defaults or {}, f"envs.{short}")
-            except ValueError as error:
-                problems.append(str(error))
-        if densities:
-            for short, config in normalized.items():
-                defaults = env_defaults(short)
-                if defaults is None or "vehicles_density" not in defaults:
-                    problems.append(
-                        f"env {short!r} has no vehicles_density setting (highway-env honours it "
-                        "in highway-v0, highway-fast-v0 and exit-v0/v1; the other scenarios place "
-                        "a fixed set of vehicles): sweep it in a config with densities = []"
-                    )
-                elif "vehicles_count" not in {**defaults, **config}:
-                    problems.append(f"env {short!r} has no vehicles_count to scale with density")
-        if problems:
-            raise ValueError("invalid sweep config: " + "; ".join(problems))
+        return problems
 
     # ------------------------------------------------------------------ forms
 
@@ -516,11 +553,20 @@ class SweepConfig:
                         )
         return out
 
-    def differences(self, other: SweepConfig) -> list[str]:
-        """Human-readable field differences (``field: A here, B there``), ``name`` included."""
-        mine, theirs = self.to_dict(), other.to_dict()
+    def differences(self, recorded: dict[str, Any], where: str) -> list[str]:
+        """The hashed fields in which a recorded config differs: ``field: VALUE in WHERE, V now``.
+
+        The fields left out of :attr:`config_hash` (``name``, ``episode_timeout``) are left out
+        here too: they decide nothing about an episode's result.
+
+        Args:
+            recorded: a config's :meth:`to_dict`, e.g. the ``config`` of a sweep's
+                ``config.json`` (a dict: it need not be valid under this version).
+            where: names the recorded config in the messages (e.g. its file).
+        """
+        mine = self.to_dict()
         return [
-            f"{k}: {json.dumps(mine[k])} here, {json.dumps(theirs[k])} there"
+            f"{k}: {json.dumps(recorded.get(k))} in {where}, {json.dumps(mine[k])} now"
             for k in mine
-            if mine[k] != theirs.get(k)
+            if k not in _UNHASHED and recorded.get(k) != mine[k]
         ]

@@ -237,6 +237,42 @@ def write_report(directory: str | os.PathLike[str]) -> dict[str, Path]:
         FileNotFoundError: the folder has no ``episodes.csv``.
     """
     folder = Path(directory)
+    saved, rows = _read_sweep(folder)
+    config = saved.get("config", {})
+    seed = int(config.get("seed", 0))
+    summary = summarize(rows, seed=seed)
+    paired = paired_differences(rows, seed=seed)
+    written = _write_tables(folder, summary, paired)
+    plotting = importlib.util.find_spec("matplotlib") is not None  # the tables need no plots
+    plots: dict[str, Path | None] = {}
+    if plotting:
+        plots = _plots(folder, summary, rows, float(config.get("time_cap", 10.0)))
+    written.update({k: v for k, v in plots.items() if v is not None})
+
+    failed = [r for r in rows if r.get("status") != "ok"]
+    lines = [
+        *_header_lines(folder, saved, rows, failed),
+        summary_table(summary),
+        "",
+        *_failed_lines(failed),
+        *_paired_lines(paired),
+        *_plot_lines(folder, written, plotting),
+        "",
+        "## Metric definitions",
+        "",
+        _metric_table(),
+        "",
+    ]
+    report = folder / "report.md"
+    temporary = report.with_name("report.md.tmp")
+    temporary.write_text("\n".join(lines), encoding="utf-8")
+    os.replace(temporary, report)
+    written["report.md"] = report
+    return written
+
+
+def _read_sweep(folder: Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """``(config.json's content, the valid rows of episodes.csv)``, rows in report order."""
     episodes_path = folder / "episodes.csv"
     if not episodes_path.is_file():
         raise FileNotFoundError(f"{folder} holds no episodes.csv (is it a sweep's --out folder?)")
@@ -244,7 +280,6 @@ def write_report(directory: str | os.PathLike[str]) -> dict[str, Path]:
     if (folder / "config.json").is_file():
         saved = json.loads((folder / "config.json").read_text())
     config = saved.get("config", {})
-    seed = int(config.get("seed", 0))
     expected_hash = saved.get("config_hash")
 
     def belongs(row: dict[str, Any]) -> str | None:
@@ -255,34 +290,43 @@ def write_report(directory: str | os.PathLike[str]) -> dict[str, Path]:
     rows = [parse_row(r) for r in read_valid_episodes(episodes_path, belongs=belongs)]
     agent_order = {a: i for i, a in enumerate(config.get("agents", []))}
     rows.sort(key=lambda r: (r["env"], agent_order.get(r["agent"], len(agent_order)), r["episode"]))
-    summary = summarize(rows, seed=seed)
-    paired = paired_differences(rows, seed=seed)
-    written: dict[str, Path] = {}
-    summary_columns = [
-        "env", "agent", "density", "metric", "unit", "aggregate", "n", "mean", "ci_low",
-        "ci_high", "finished", "failed",
-    ]  # fmt: skip
-    _write_csv(folder / "summary.csv", summary, summary_columns)
-    written["summary.csv"] = folder / "summary.csv"
-    paired_columns = [
-        "env", "density", "agent_a", "agent_b", "metric", "n", "mean_diff", "ci_low", "ci_high",
-    ]  # fmt: skip
-    _write_csv(folder / "paired.csv", paired, paired_columns)
-    written["paired.csv"] = folder / "paired.csv"
-    plotting = importlib.util.find_spec("matplotlib") is not None  # the tables need no plots
-    plots: dict[str, Path | None] = {}
-    if plotting:
-        plots = _plots(folder, summary, rows, float(config.get("time_cap", 10.0)))
-    written.update({k: v for k, v in plots.items() if v is not None})
+    return saved, rows
 
-    failed = [r for r in rows if r.get("status") != "ok"]
-    lines = [f"# Sweep `{config.get('name', folder.name)}`", ""]
+
+_SUMMARY_COLUMNS = (
+    "env", "agent", "density", "metric", "unit", "aggregate", "n", "mean", "ci_low", "ci_high",
+    "finished", "failed",
+)  # fmt: skip
+_PAIRED_COLUMNS = (
+    "env", "density", "agent_a", "agent_b", "metric", "n", "mean_diff", "ci_low", "ci_high",
+)  # fmt: skip
+
+
+def _write_tables(
+    folder: Path, summary: Sequence[dict[str, Any]], paired: Sequence[dict[str, Any]]
+) -> dict[str, Path]:
+    """``summary.csv`` and ``paired.csv``."""
+    _write_csv(folder / "summary.csv", summary, _SUMMARY_COLUMNS)
+    _write_csv(folder / "paired.csv", paired, _PAIRED_COLUMNS)
+    return {"summary.csv": folder / "summary.csv", "paired.csv": folder / "paired.csv"}
+
+
+def _header_lines(
+    folder: Path,
+    saved: dict[str, Any],
+    rows: Sequence[dict[str, Any]],
+    failed: Sequence[dict[str, Any]],
+) -> list[str]:
+    """The title, what was swept, the episode counts and versions, and how to read the table."""
+    config = saved.get("config", {})
     densities = ", ".join(map(str, config.get("densities", []))) or "each env’s own traffic"
-    lines += [
+    return [
+        f"# Sweep `{config.get('name', folder.name)}`",
+        "",
         f"- config hash `{saved.get('config_hash', '?')}` (config.json); "
         f"envs {', '.join(config.get('envs', {}))}; agents {', '.join(config.get('agents', []))}; "
         f"densities {densities}; "
-        f"{config.get('episodes', '?')} episodes per cell; seed {seed}",
+        f"{config.get('episodes', '?')} episodes per cell; seed {int(config.get('seed', 0))}",
         f"- episodes: {len(rows)} recorded, {len(rows) - len(failed)} finished, "
         f"**{len(failed)} failed**",
         f"- versions: scalenet-sim {saved.get('scalenet_sim_version', '?')}, highway-env "
@@ -291,42 +335,56 @@ def write_report(directory: str | os.PathLike[str]) -> dict[str, Path]:
         "Means with 95 % bootstrap confidence intervals over the episodes of each cell; the "
         "collision rate with its 95 % Wilson interval. Every agent met the same seeds.",
         "",
-        summary_table(summary),
-        "",
     ]
-    if failed:
-        lines += [
-            "## Failed episodes",
-            "",
-            "| env | agent | density | episode | error |",
-            "|---|---|---|---|---|",
-        ]
-        for r in failed[:50]:
-            error = (r.get("error") or "").strip().splitlines()
-            last = error[-1] if error else ""
-            lines.append(
-                f"| {r['env']} | {r['agent']} | {r['density'] or 'own'} | {r['episode']} | "
-                f"{last.replace('|', '/')} |"
-            )
-        if len(failed) > 50:
-            lines.append(f"| … | | | | {len(failed) - 50} more in episodes.csv |")
-        lines.append("")
+
+
+def _failed_lines(failed: Sequence[dict[str, Any]], shown: int = 50) -> list[str]:
+    """A table of the first ``shown`` failed episodes and the last line of each one's error."""
+    if not failed:
+        return []
+    lines = [
+        "## Failed episodes",
+        "",
+        "| env | agent | density | episode | error |",
+        "|---|---|---|---|---|",
+    ]
+    for r in failed[:shown]:
+        error = (r.get("error") or "").strip().splitlines()
+        last = error[-1] if error else ""
+        lines.append(
+            f"| {r['env']} | {r['agent']} | {r['density'] or 'own'} | {r['episode']} | "
+            f"{last.replace('|', '/')} |"
+        )
+    if len(failed) > shown:
+        lines.append(f"| … | | | | {len(failed) - shown} more in episodes.csv |")
+    lines.append("")
+    return lines
+
+
+def _paired_lines(paired: Sequence[dict[str, Any]]) -> list[str]:
+    """A table of the paired differences of the :data:`_PAIRED_METRICS`."""
     shown = [p for p in paired if p["metric"] in _PAIRED_METRICS]
-    if shown:
-        lines += [
-            "## Paired differences (B − A, same seeds)",
-            "",
-            "| env | density | A | B | metric | n | B − A [95 % CI] |",
-            "|---|---|---|---|---|---|---|",
-        ]
-        for p in shown:
-            interval = format_ci(p["mean_diff"], p["ci_low"], p["ci_high"])
-            lines.append(
-                f"| {p['env']} | {p['density'] or 'own'} | {p['agent_a']} | {p['agent_b']} | "
-                f"{p['metric']} | {p['n']} | {interval} |"
-            )
-        lines.append("")
-    lines += ["## Plots", ""]
+    if not shown:
+        return []
+    lines = [
+        "## Paired differences (B − A, same seeds)",
+        "",
+        "| env | density | A | B | metric | n | B − A [95 % CI] |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for p in shown:
+        interval = format_ci(p["mean_diff"], p["ci_low"], p["ci_high"])
+        lines.append(
+            f"| {p['env']} | {p['density'] or 'own'} | {p['agent_a']} | {p['agent_b']} | "
+            f"{p['metric']} | {p['n']} | {interval} |"
+        )
+    lines.append("")
+    return lines
+
+
+def _plot_lines(folder: Path, written: dict[str, Path], plotting: bool) -> list[str]:
+    """The plots (or why there are none) and links to the sweep's videos."""
+    lines = ["## Plots", ""]
     if not plotting:
         lines.append("(no plots: matplotlib is not installed; pip install matplotlib)")
     for name in ("collision_rate.png", "speed.png", "prediction_rmse.png", "ttc.png"):
@@ -335,10 +393,4 @@ def write_report(directory: str | os.PathLike[str]) -> dict[str, Path]:
     videos = sorted((folder / "videos").glob("*.gif")) if (folder / "videos").is_dir() else []
     if videos:
         lines += ["", "## Videos", ""] + [f"- [{v.name}](videos/{v.name})" for v in videos]
-    lines += ["", "## Metric definitions", "", _metric_table(), ""]
-    report = folder / "report.md"
-    temporary = report.with_name("report.md.tmp")
-    temporary.write_text("\n".join(lines), encoding="utf-8")
-    os.replace(temporary, report)
-    written["report.md"] = report
-    return written
+    return lines

@@ -11,6 +11,7 @@ either backend; only the wall-clock columns differ.
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import json
 import os
@@ -23,7 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from scalenet_sim.evaluation.config import _UNHASHED, EpisodeTask, SweepConfig, density_key
+from scalenet_sim.evaluation.config import EpisodeTask, SweepConfig, density_key
 from scalenet_sim.evaluation.episode import EpisodeOutcome, failed_outcome, run_episode
 from scalenet_sim.evaluation.metrics import compute_metrics
 from scalenet_sim.evaluation.pool import run_local
@@ -150,12 +151,9 @@ def _prepare_out(out: Path, config: SweepConfig) -> None:
                 f"{path} is not a sweep's config.json; use another output folder"
             ) from None
         if saved_hash != config.config_hash:
-            mine = config.to_dict()
-            diffs = [
-                f"{k}: {json.dumps(saved_config.get(k))} in {path}, {json.dumps(mine[k])} now"
-                for k in mine
-                if k not in _UNHASHED and saved_config.get(k) != mine[k]
-            ] or [f"config hash {saved_hash} there, {config.config_hash} now"]
+            diffs = config.differences(saved_config, str(path)) or [
+                f"config hash {saved_hash} there, {config.config_hash} now"
+            ]
             raise FileExistsError(
                 f"{out} holds the results of a different sweep ({'; '.join(diffs)}); rerun with "
                 "the same config to resume it, or choose another output folder"
@@ -346,40 +344,13 @@ def run_sweep(
     columns = episode_columns()
     rows: dict[tuple[str, str, str, int], dict[str, Any]] = {}
     out_path = Path(out) if out is not None else None
-    lock: FolderLock | None = None
     store: EpisodeStore | None = None
-    try:
+    with contextlib.ExitStack() as closing:  # the store, then the folder's lock, on any exit
         if out_path is not None:
-            _refuse_foreign(out_path)
-            lock = FolderLock(out_path)
-            _prepare_out(out_path, config)
-            store = EpisodeStore(out_path / "episodes.csv", columns)
-            rows = {k: parse_row(v) for k, v in store.open(_belongs(config, tasks)).items()}
-            if retry_failed:
-                failed = {k for k, r in rows.items() if r.get("status") != "ok"}
-                if failed:
-                    store.drop(failed)
-                    rows = {k: r for k, r in rows.items() if k not in failed}
+            store, rows = _open_out(closing, out_path, config, tasks, columns, retry_failed)
         todo = [t for t in tasks if t.key not in rows]
         bar = _progress(len(tasks), len(tasks) - len(todo), config.name, progress)
-
-        def handle(outcome: EpisodeOutcome) -> None:
-            row = outcome_row(outcome, config)
-            if store is not None:
-                store.append(row)
-                if outcome.video is not None and out_path is not None:
-                    folder = out_path / "videos"
-                    folder.mkdir(exist_ok=True)
-                    target = folder / _video_name(outcome.task)
-                    if not target.exists():
-                        target.write_bytes(outcome.video)
-            rows[row_key(row)] = row
-            if bar is not None:
-                bar.update(1)
-                failed = sum(1 for r in rows.values() if r.get("status") != "ok")
-                if failed:
-                    bar.set_postfix(failed=failed)
-
+        handle = _recorder(config, rows, store, out_path, bar)
         try:
             if todo:
                 if backend == "ray":
@@ -389,11 +360,6 @@ def run_sweep(
         finally:
             if bar is not None:
                 bar.close()
-    finally:
-        if store is not None:
-            store.close()
-        if lock is not None:
-            lock.close()
     ordered = [
         parse_row({c: rows[t.key].get(c, "") for c in columns}) for t in tasks if t.key in rows
     ]
@@ -409,6 +375,66 @@ def run_sweep(
 
         write_report(out_path)
     return results
+
+
+def _open_out(
+    closing: contextlib.ExitStack,
+    out: Path,
+    config: SweepConfig,
+    tasks: list[EpisodeTask],
+    columns: list[str],
+    retry_failed: bool,
+) -> tuple[EpisodeStore, dict[tuple[str, str, str, int], dict[str, Any]]]:
+    """Lock ``out``, check or write its ``config.json``, open its ``episodes.csv``.
+
+    The lock and the store are closed by ``closing``, the moment each is made (so a refusal
+    part-way leaves nothing open).
+
+    Returns:
+        ``(the store, the rows it holds by key)``; with ``retry_failed``, the failed rows are
+        dropped from both.
+    """
+    _refuse_foreign(out)
+    closing.callback(FolderLock(out).close)
+    _prepare_out(out, config)
+    store = EpisodeStore(out / "episodes.csv", columns)
+    closing.callback(store.close)
+    rows = {k: parse_row(v) for k, v in store.open(_belongs(config, tasks)).items()}
+    if retry_failed:
+        failed = {k for k, r in rows.items() if r.get("status") != "ok"}
+        if failed:
+            store.drop(failed)
+            rows = {k: r for k, r in rows.items() if k not in failed}
+    return store, rows
+
+
+def _recorder(
+    config: SweepConfig,
+    rows: dict[tuple[str, str, str, int], dict[str, Any]],
+    store: EpisodeStore | None,
+    out: Path | None,
+    bar: Any,
+) -> Callable[[EpisodeOutcome], None]:
+    """What is done with each outcome as it arrives: its row appended and kept, its video saved."""
+
+    def handle(outcome: EpisodeOutcome) -> None:
+        row = outcome_row(outcome, config)
+        if store is not None:
+            store.append(row)
+            if outcome.video is not None and out is not None:
+                folder = out / "videos"
+                folder.mkdir(exist_ok=True)
+                target = folder / _video_name(outcome.task)
+                if not target.exists():
+                    target.write_bytes(outcome.video)
+        rows[row_key(row)] = row
+        if bar is not None:
+            bar.update(1)
+            failed = sum(1 for r in rows.values() if r.get("status") != "ok")
+            if failed:
+                bar.set_postfix(failed=failed)
+
+    return handle
 
 
 def _progress(total: int, done: int, name: str, enabled: bool) -> Any:

@@ -1,0 +1,123 @@
+"""Features extractors of the Stable-Baselines3 policies, one per kind of observation.
+
+Both read :class:`envs.ScaleNetObservation`'s Dict observation and plug into SB3 through
+``policy_kwargs`` (:func:`agents.rl_config.policy_kwargs` says which kind gets which):
+
+``kinematics``          :class:`KinematicsExtractor`: the wrapped env's own observation, flattened
+``graph``               :class:`GraphPredictionExtractor` on SCALE-Net's scene graph now
+``graph+predictions``   the same on the graph and every slot's predicted trajectory
+
+:class:`GraphPredictionExtractor` embeds each slot (its state, and its predicted positions when
+asked for), propagates over the normalised edge tensor (one EGCN-style step: a message per edge
+channel), and pools with attention from the ego plus a masked max — invariant to the order of
+slots 1..M and blind to empty slots.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from gymnasium import spaces
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from torch import nn
+
+from envs import spec
+
+__all__ = ["GraphPredictionExtractor", "KinematicsExtractor"]
+
+
+_POSITION_SCALE = 50.0  # [m] the sensing radius
+_SPEED_SCALE = 30.0  # [m/s]
+
+
+class KinematicsExtractor(BaseFeaturesExtractor):
+    """The ``kinematics`` kind: the policy sees only ``observation`` (the env's own), flattened."""
+
+    def __init__(self, observation_space: spaces.Dict) -> None:
+        inner = observation_space[spec.INNER]
+        super().__init__(observation_space, int(np.prod(inner.shape)))
+
+    def forward(self, observations: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Flatten ``observation``."""
+        return observations[spec.INNER].flatten(1).float()
+
+
+class GraphPredictionExtractor(BaseFeaturesExtractor):
+    """Slot-order-invariant, mask-respecting features of the scene graph and predictions.
+
+    Args:
+        observation_space: the wrapper's Dict space.
+        features_dim: size of the output.
+        hidden: width of the per-vehicle embeddings.
+        use_predictions: read ``predictions`` / ``prediction_mask`` (``graph+predictions``).
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Dict,
+        features_dim: int = 128,
+        hidden: int = 64,
+        use_predictions: bool = True,
+    ) -> None:
+        super().__init__(observation_space, features_dim)
+        for key in (spec.NODES, spec.EDGES, spec.NODE_MASK, spec.PREDICTIONS, spec.PREDICTION_MASK):
+            if key not in observation_space.spaces:
+                raise ValueError(
+                    f"GraphPredictionExtractor reads the ScaleNetObservation Dict; key {key!r} "
+                    f"is missing (got {sorted(observation_space.spaces)})"
+                )
+        self.use_predictions = use_predictions
+        self.slots = observation_space[spec.NODES].shape[0]
+        self.future_steps = observation_space[spec.PREDICTIONS].shape[1]
+        self.channels = observation_space[spec.EDGES].shape[-1]
+        width = 5 + 1 + (2 * self.future_steps + 1 if use_predictions else 0)
+        self.encoder = nn.Sequential(
+            nn.Linear(width, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU()
+        )
+        self.self_weight = nn.Linear(hidden, hidden)
+        self.edge_weight = nn.Linear(self.channels * hidden, hidden, bias=False)
+        self.query = nn.Linear(hidden, hidden)
+        self.key = nn.Linear(hidden, hidden)
+        self.value = nn.Linear(hidden, hidden)
+        self.head = nn.Sequential(nn.Linear(3 * hidden, features_dim), nn.ReLU())
+
+    def slot_inputs(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Per-slot input features ``[B, M+1, width]`` (scaled; zero for empty slots)."""
+        nodes = obs[spec.NODES].float()
+        scale = nodes.new_tensor(
+            [_POSITION_SCALE, _POSITION_SCALE, _SPEED_SCALE, _SPEED_SCALE, np.pi]
+        )
+        parts = [nodes / scale]
+        is_ego = torch.zeros_like(nodes[..., :1])
+        is_ego[:, 0] = 1.0
+        parts.append(is_ego)
+        if self.use_predictions:
+            batch = nodes.shape[0]
+            future = obs[spec.PREDICTIONS].float()  # [B, M, F, 2], ego frame now
+            # relative to the slot's position now: the motion it is predicted to make
+            motion = (future - nodes[:, 1:, None, :2]) / _POSITION_SCALE
+            has = obs[spec.PREDICTION_MASK].float()[..., None]  # [B, M, 1]
+            motion = motion.flatten(2) * has
+            pad = nodes.new_zeros(batch, 1, motion.shape[-1] + 1)
+            parts.append(torch.cat([pad, torch.cat([motion, has], -1)], 1))
+        mask = obs[spec.NODE_MASK].float()[..., None]
+        return torch.cat(parts, -1) * mask
+
+    def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Features ``[B, features_dim]``: embed, one edge-channel message step, pool."""
+        mask = obs[spec.NODE_MASK].float()  # [B, M+1]
+        h = self.encoder(self.slot_inputs(obs)) * mask[..., None]
+        edges = obs[spec.EDGES].float() * mask[:, :, None, None] * mask[:, None, :, None]
+        # one message per edge channel: Σ_j E_ij^k h_j, k = 1 … K
+        messages = torch.einsum("bijk,bjh->bikh", edges, h).flatten(2)
+        h = torch.relu(self.self_weight(h) + self.edge_weight(messages)) * mask[..., None]
+        ego, others = h[:, 0], h[:, 1:]
+        present = mask[:, 1:] > 0
+        logits = torch.einsum("bh,bmh->bm", self.query(ego), self.key(others))
+        logits = logits / np.sqrt(h.shape[-1])
+        logits = logits.masked_fill(~present, float("-inf"))
+        weights = torch.softmax(logits, -1).nan_to_num(0.0)  # no vehicles: zeros
+        attended = torch.einsum("bm,bmh->bh", weights, self.value(others))
+        pooled = others.masked_fill(~present[..., None], float("-inf")).amax(1)
+        pooled = torch.where(present.any(-1, keepdim=True), pooled, torch.zeros_like(pooled))
+        return self.head(torch.cat([ego, attended, pooled], -1))
