@@ -94,8 +94,11 @@ class TrainAgentConfig:
         }
 
 
-def policy_kwargs(obs: str, features_dim: int = 128) -> dict[str, Any]:
-    """SB3 ``policy_kwargs`` selecting the features extractor for an observation kind."""
+def policy_kwargs(obs: str, features_dim: int = 128, hidden: int = 64) -> dict[str, Any]:
+    """SB3 ``policy_kwargs`` selecting the features extractor for an observation kind.
+
+    Every size is stated, defaults included, so the agent's recipe records all of them.
+    """
     # imported here: the run config (and the CLI that reads it) needs neither torch nor SB3
     from agents.extractors import GraphPredictionExtractor, KinematicsExtractor
 
@@ -107,6 +110,7 @@ def policy_kwargs(obs: str, features_dim: int = 128) -> dict[str, Any]:
         "features_extractor_class": GraphPredictionExtractor,
         "features_extractor_kwargs": {
             "features_dim": features_dim,
+            "hidden": hidden,
             "use_predictions": obs == "graph+predictions",
         },
         "net_arch": [128, 128],

@@ -1,23 +1,32 @@
 """Rule-based agents: highway-env's own IDM/MOBIL driver, and a prediction-aware planner.
 
-Both read the simulator (``env.unwrapped``) and act through highway-env's ``DiscreteMetaAction``
-(``LANE_LEFT``, ``IDLE``, ``LANE_RIGHT``, ``FASTER``, ``SLOWER``). Neither touches the
-environment's random generator or its vehicles: the IDM driver evaluates a stand-in vehicle,
-the planner rolls copies of the ego forward on their own.
+Both read the simulator (``env.unwrapped``) through :mod:`envs.highway` and act through
+highway-env's ``DiscreteMetaAction`` (``LANE_LEFT``, ``IDLE``, ``LANE_RIGHT``, ``FASTER``,
+``SLOWER``). Neither touches the environment's random generator or its vehicles: the IDM driver
+evaluates a stand-in vehicle (:func:`envs.highway.idm_decision`), the planner rolls stand-ins of
+the ego forward on their own (:func:`envs.highway.rollout_ego`) and reads the other vehicles from
+the observation (keys of :mod:`envs.spec`).
 """
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
-from collections.abc import Iterator
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
 from agents.base import BaseAgent
-from scalenet_sim.graph import positions_to_frame
+from envs import spec
+from envs.highway import (
+    bumper_gap,
+    idm_decision,
+    interpolate,
+    lane_count,
+    meta_action_indexes,
+    rollout_ego,
+)
+from scalenet_sim.frames import Pose
 
 __all__ = ["IDMAgent", "PlannerConfig", "PredictivePlanner", "meta_actions"]
 
@@ -27,26 +36,7 @@ _WIDTH = 2.0  # [m] highway-env vehicle width
 
 def meta_actions(env: gym.Env) -> dict[str, int]:
     """Label → index of the env's ``DiscreteMetaAction``; a clear error for other action types."""
-    from highway_env.envs.common.action import DiscreteMetaAction
-
-    action_type = getattr(env.unwrapped, "action_type", None)
-    if not isinstance(action_type, DiscreteMetaAction):
-        raise TypeError(
-            "rule-based agents drive through highway-env's DiscreteMetaAction; this env's action "
-            f"type is {type(action_type).__name__} (set config={{'action': {{'type': "
-            "'DiscreteMetaAction'}}}})"
-        )
-    return dict(action_type.actions_indexes)
-
-
-@contextlib.contextmanager
-def _frozen_rng(road: Any) -> Iterator[None]:
-    """Restore the road's generator afterwards: route choices in a look-ahead draw from it."""
-    state = road.np_random.bit_generator.state
-    try:
-        yield
-    finally:
-        road.np_random.bit_generator.state = state
+    return meta_action_indexes(env)
 
 
 def _speed_action(
@@ -103,29 +93,13 @@ class IDMAgent(BaseAgent):
 
     def decide(self) -> tuple[str, float]:
         """MOBIL's lane choice (``LEFT`` / ``RIGHT`` / ``KEEP``) and IDM's acceleration now."""
-        from highway_env.vehicle.behavior import IDMVehicle
-
         base = self._base()
         ego = base.vehicle
-        road = ego.road
-        stand_in = IDMVehicle.create_from(ego)
-        stand_in.route = list(ego.route) if ego.route else ego.route  # its own copy: it pops it
-        top = float(np.max(ego.target_speeds)) if hasattr(ego, "target_speeds") else 30.0
-        stand_in.target_speed = self.desired_speed if self.desired_speed is not None else top
-        stand_in.timer = IDMVehicle.LANE_CHANGE_DELAY + 1.0  # decide now, at every policy step
-        slot = next(i for i, v in enumerate(road.vehicles) if v is ego)
-        with _frozen_rng(road):
-            road.vehicles[slot] = stand_in
-            try:
-                stand_in.act()
-            finally:
-                road.vehicles[slot] = ego
-        acceleration = float(stand_in.action["acceleration"])
+        wanted, acceleration = idm_decision(base, self.desired_speed)
         lane = "KEEP"
-        if ego.lane_index == ego.target_lane_index:  # not already changing lane
-            wanted = stand_in.target_lane_index
-            if wanted[:2] == ego.lane_index[:2] and wanted[2] != ego.lane_index[2]:
-                lane = "LEFT" if wanted[2] < ego.lane_index[2] else "RIGHT"
+        changing = ego.lane_index != ego.target_lane_index  # already changing lane
+        if not changing and wanted[:2] == ego.lane_index[:2] and wanted[2] != ego.lane_index[2]:
+            lane = "LEFT" if wanted[2] < ego.lane_index[2] else "RIGHT"
         return lane, acceleration
 
     def act(self, observation: Any, info: dict) -> int:
@@ -225,12 +199,13 @@ class PredictivePlanner(BaseAgent):
         from envs.wrapper import find_wrapper
 
         wrapper = find_wrapper(env)  # the planner reads its predictions
-        self._prediction_dt = float(wrapper.dt)
-        reach = wrapper.future_steps * self._prediction_dt
+        offsets = wrapper.prediction_times
+        self._prediction_dt = float(offsets[0])
+        reach = float(offsets[-1])
         if self.config.horizon > reach + 1e-9:
             raise ValueError(
                 f"PlannerConfig.horizon is {self.config.horizon} s but the predictions reach "
-                f"{reach} s ({wrapper.future_steps} steps of {self._prediction_dt} s)"
+                f"{reach} s ({len(offsets)} steps of {self._prediction_dt} s)"
             )
 
     # ------------------------------------------------------------------ roll-outs
@@ -244,47 +219,21 @@ class PredictivePlanner(BaseAgent):
 
         Sampled at :meth:`_times`, holding ``label`` from now on.
         """
-        from highway_env.vehicle.controller import MDPVehicle
-
         base = self._base()
         ego = base.vehicle
-        road = ego.road
-        frequency = float(base.config["simulation_frequency"])
-        n_frames = int(np.ceil(self.config.horizon * frequency - 1e-9))
-        with _frozen_rng(road):
-            clone = MDPVehicle(
-                road,
-                np.array(ego.position, dtype=float),
-                heading=float(ego.heading),
-                speed=float(ego.speed),
-                target_lane_index=ego.target_lane_index,
-                target_speed=float(ego.target_speed),
-                target_speeds=np.asarray(
-                    getattr(ego, "target_speeds", MDPVehicle.DEFAULT_TARGET_SPEEDS)
-                ),
-                route=list(ego.route) if ego.route else None,
-            )
-            poses = np.zeros((n_frames + 1, 4))
-            poses[0] = [*clone.position, clone.heading, clone.speed]
-            clone.act(label)
-            for frame in range(1, n_frames + 1):
-                clone.act()
-                clone.step(1.0 / frequency)
-                poses[frame] = [*clone.position, clone.heading, clone.speed]
-        frame_times = np.arange(n_frames + 1) / frequency
+        frame_times, poses = rollout_ego(base, label, self.config.horizon)
         times = self._times()
-        sampled = np.stack([np.interp(times, frame_times, poses[:, c]) for c in range(4)], -1)
-        pose = np.array([*ego.position, ego.heading])
-        sampled[:, :2] = positions_to_frame(sampled[:, :2], pose)  # world → ego frame now
-        sampled[:, 2] = np.interp(times, frame_times, np.unwrap(poses[:, 2])) - ego.heading
+        sampled = interpolate(times, frame_times, poses)
+        sampled[:, :2] = Pose.of_vehicle(ego).to_frame(sampled[:, :2])  # world → ego frame now
+        sampled[:, 2] -= ego.heading
         return sampled
 
     def others(self, observation: dict) -> np.ndarray:
         """Other vehicles' positions ``[J, K+1, 2]`` (ego frame now) at :meth:`_times`."""
-        nodes = np.asarray(observation["nodes"], dtype=float)
-        present = np.asarray(observation["node_mask"], dtype=bool)[1:]
-        predicted = np.asarray(observation["prediction_mask"], dtype=bool)
-        predictions = np.asarray(observation["predictions"], dtype=float)
+        nodes = np.asarray(observation[spec.NODES], dtype=float)
+        present = np.asarray(observation[spec.NODE_MASK], dtype=bool)[1:]
+        predicted = np.asarray(observation[spec.PREDICTION_MASK], dtype=bool)
+        predictions = np.asarray(observation[spec.PREDICTIONS], dtype=float)
         times = self._times()
         future_steps = predictions.shape[1]
         knots = np.arange(future_steps + 1) * self._prediction_dt
@@ -322,7 +271,7 @@ class PredictivePlanner(BaseAgent):
             if hits.size:
                 first_conflict = float(times[hits[0]])
             leaders = (along > 0) & (np.abs(across) < c.lane_half_width)
-            gap = along - _LENGTH
+            gap = bumper_gap(along, _LENGTH, _LENGTH)
             wanted = np.maximum(ego[None, :, 3], 1.0) * c.headway
             shortfall = np.where(leaders, np.clip(1.0 - gap / wanted, 0.0, None), 0.0)
             headway_cost = float(np.mean(np.max(shortfall, axis=0) ** 2))
@@ -343,16 +292,13 @@ class PredictivePlanner(BaseAgent):
     def _final_lane(self, label: str) -> tuple[int, int]:
         base = self._base()
         ego = base.vehicle
-        _from, _to, index = ego.target_lane_index
-        try:
-            lanes = len(base.road.network.graph[_from][_to])
-        except (KeyError, TypeError):
-            return 1, 0
+        index = int(ego.target_lane_index[2])
+        lanes = lane_count(base.road, ego.target_lane_index)
         if label == "LANE_LEFT":
             index = max(index - 1, 0)
         elif label == "LANE_RIGHT":
             index = min(index + 1, lanes - 1)
-        return lanes, int(index)
+        return lanes, index
 
     def act(self, observation: dict, info: dict) -> int:
         """The best safe meta-action; if none is safe, the one whose first conflict is latest."""

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from envs.registration import register_envs
+from scalenet_sim.gym_ids import register_envs
 
 register_envs()
 

@@ -12,24 +12,17 @@ older than the horizon, and vehicles unseen for longer than it, are dropped.
 
 from __future__ import annotations
 
-import itertools
-import weakref
 from collections import deque
 from collections.abc import Iterable, Sequence
 from typing import Any
 
 import numpy as np
 
+from envs.highway import VehicleIds, vehicle_state
+
 __all__ = ["VehicleHistory", "vehicle_state"]
 
 _TOLERANCE = 1e-6  # [s] a frame this close to a grid time *is* on the grid
-
-
-def vehicle_state(vehicle: Any) -> np.ndarray:
-    """``[5]`` float64 (x, y, vx, vy, heading) of a highway-env vehicle, world frame."""
-    x, y = vehicle.position
-    vx, vy = vehicle.velocity
-    return np.array([x, y, vx, vy, vehicle.heading], dtype=np.float64)
 
 
 class VehicleHistory:
@@ -53,19 +46,12 @@ class VehicleHistory:
         """Forget everything (a new episode)."""
         self._frames: dict[int, deque[tuple[float, np.ndarray]]] = {}
         self._last_seen: dict[int, float] = {}
-        self._objects: dict[int, tuple[weakref.ref[Any], int]] = {}
-        self._counter = itertools.count()
+        self._ids = VehicleIds()
         self.now = -np.inf
 
     def vehicle_id(self, vehicle: Any) -> int:
         """The stable id of a vehicle object (assigned on first sight)."""
-        key = id(vehicle)
-        entry = self._objects.get(key)
-        if entry is not None and entry[0]() is vehicle:
-            return entry[1]
-        new = next(self._counter)
-        self._objects[key] = (weakref.ref(vehicle), new)
-        return new
+        return self._ids(vehicle)
 
     def record(self, time: float, vehicles: Iterable[Any]) -> list[int]:
         """Store one simulation frame at ``time`` [s]; returns the ids of ``vehicles``."""
@@ -92,11 +78,7 @@ class VehicleHistory:
             # Keep one frame older than the horizon so the oldest grid point can interpolate.
             while len(frames) > 1 and frames[1][0] <= oldest:
                 frames.popleft()
-        alive = {v for v in self._frames}
-        for key in [
-            k for k, (ref, vid) in self._objects.items() if ref() is None or vid not in alive
-        ]:
-            del self._objects[key]
+        self._ids.forget(self._frames)
 
     @property
     def n_vehicles(self) -> int:
@@ -115,9 +97,25 @@ class VehicleHistory:
             ``states[steps, len(ids), 5]`` (world frame, 0 where invalid) and ``valid``.
         """
         now = self.now if now is None else now
-        times = now - self.dt * np.arange(self.steps - 1, -1, -1)
-        states = np.zeros((self.steps, len(ids), 5))
-        valid = np.zeros((self.steps, len(ids)), dtype=bool)
+        return self.at(ids, now - self.dt * np.arange(self.steps - 1, -1, -1))
+
+    def retained(self, time: float) -> bool:
+        """Whether frames at ``time`` are still held (not older than the horizon)."""
+        return self.now - time <= self.horizon + _TOLERANCE
+
+    def at(self, ids: Sequence[int], times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """States of ``ids`` at any ``times`` [s] (ascending), sampled from the recorded frames.
+
+        A time on a frame takes it; one between two frames of a vehicle at most ``max_gap`` apart
+        interpolates (heading along the shorter arc); others are invalid — as are times no longer
+        :meth:`retained`.
+
+        Returns:
+            ``states[len(times), len(ids), 5]`` (world frame, 0 where invalid) and ``valid``.
+        """
+        times = np.asarray(times, dtype=np.float64)
+        states = np.zeros((len(times), len(ids), 5))
+        valid = np.zeros((len(times), len(ids)), dtype=bool)
         for slot, vid in enumerate(ids):
             frames = self._frames.get(vid)
             if not frames:

@@ -8,25 +8,13 @@ At every reset and step the wrapper
    predictor's grid (3.5 s at 0.5 s for the shipped predictors), builds the scene graph
    (eqs. 1–5) and runs the predictor once for all of them;
 3. returns a ``gymnasium.spaces.Dict`` observation (ego in slot 0, the ``max_vehicles`` nearest
-   others in slots 1..M, every array in the ego frame *now*):
-
-   ==================== ================ =====================================================
-   key                  shape, dtype     content
-   ==================== ================ =====================================================
-   ``observation``      wrapped env's    the wrapped env's own observation, unchanged
-   ``nodes``            [M+1, 5] f32     X (eq. 1) now: x, y [m], vx, vy [m/s], heading [rad]
-   ``edges``            [M+1, M+1, 4]    Ê now, row-normalised over *every* vehicle in range
-   ``node_mask``        [M+1] int8       slot holds a vehicle
-   ``history``          [T, M+1, 5] f32  the slots over the last (T − 1)·dt s (3.5 s)
-   ``history_mask``     [T, M+1] int8    observed then
-   ``predictions``      [M, F, 2] f32    slot 1..M's predicted positions at +dt … +F·dt [m]
-   ``prediction_mask``  [M] int8         slot has a prediction
-   ==================== ================ =====================================================
-
-   T, F and dt are the predictor's ``history_steps``, ``future_steps`` and ``dt`` (8, 8 and
-   0.5 s for the shipped checkpoints and the oracle). Values are clipped to the declared bounds
-   (positions ±(radius + 320) m, velocities ±80 m/s, headings ±π), so the observation always lies
-   in its space.
+   others in slots 1..M, every array in the ego frame *now*, and the ego's world pose under
+   ``ego_pose``, so a consumer can put any of it back into the world without the simulator). The
+   keys, shapes, frames, masks and bounds are declared once in :mod:`envs.spec` (its
+   :func:`~envs.spec.markdown_table` is the table in the README). T, F and dt are the
+   predictor's ``history_steps``, ``future_steps`` and ``dt`` (8, 8 and 0.5 s for the shipped
+   checkpoints and the oracle); values are clipped to the declared bounds, so the observation
+   always lies in its space.
 
 ``info`` gains ``prediction_ms`` (wall time of the predictor call), ``history_ms`` (recording
 frames and sampling the grid) and ``graph_ms`` (building the graph), ``vehicles_in_range``,
@@ -37,29 +25,38 @@ frames and sampling the grid) and ``graph_ms`` (building the graph), ``vehicles_
 ``predictor="oracle"`` gives the true future instead: a deep copy of the environment is simulated
 4 s ahead frame by frame with the ego holding its current action — privileged information, an upper
 bound for what prediction can give an agent, never a predictor.
+
+:meth:`ScaleNetObservation.truth` gives where vehicles (by the ids in ``info["slot_vehicle_ids"]``)
+were at recent times: what the evaluator scores predictions against. Everything the wrapper needs
+from highway-env's internals goes through :mod:`envs.highway`.
 """
 
 from __future__ import annotations
 
-import copy
 import time
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch
-from gymnasium import spaces
 
+from envs import spec
+from envs.highway import (
+    check_single_agent,
+    frame_time,
+    lane_count,
+    on_frames,
+    simulate_env_ahead,
+)
 from envs.history import VehicleHistory
 from envs.registration import fit_simulation_frequency
-from scalenet_sim.graph import normalize_edges, positions_to_frame
+from scalenet_sim.frames import Pose
+from scalenet_sim.graph import SceneBuilder, normalize_edges
 from scalenet_sim.predictors import ConstantVelocityPredictor, Predictor, load_predictor
 
 __all__ = ["ORACLE", "ScaleNetObservation", "WallTime", "find_wrapper"]
 
 ORACLE = "oracle"
-_VELOCITY_BOUND = 80.0  # [m/s] beyond any highway-env speed
-_MOTION_BOUND = 320.0  # [m] 4 s at 80 m/s, relative to the ego
 
 
 class WallTime(float):
@@ -82,27 +79,6 @@ class WallTime(float):
     __hash__ = float.__hash__
 
 
-def _check_highway_env(env: gym.Env) -> None:
-    from highway_env.envs.common.abstract import AbstractEnv
-    from highway_env.envs.common.observation import MultiAgentObservation
-
-    base = env.unwrapped
-    if not isinstance(base, AbstractEnv):
-        raise TypeError(
-            "ScaleNetObservation wraps highway-env environments (highway_env.envs.common."
-            f"abstract.AbstractEnv); got {type(base).__module__}.{type(base).__name__}"
-        )
-    controlled = base.config.get("controlled_vehicles", 1)
-    if controlled != 1 or isinstance(
-        getattr(base, "observation_type", None), MultiAgentObservation
-    ):
-        raise ValueError(
-            "ScaleNetObservation needs a single-agent highway-env configuration; this one has "
-            f"controlled_vehicles={controlled} and observation "
-            f"{type(getattr(base, 'observation_type', None)).__name__}"
-        )
-
-
 class ScaleNetObservation(gym.Wrapper):
     """Add the SCALE-Net graph and predicted trajectories to a highway-env observation.
 
@@ -121,7 +97,7 @@ class ScaleNetObservation(gym.Wrapper):
         max_vehicles: int = 16,
         radius: float = 50.0,
     ) -> None:
-        _check_highway_env(env)
+        check_single_agent(env)
         super().__init__(env)
         if isinstance(max_vehicles, bool) or not isinstance(max_vehicles, int) or max_vehicles < 1:
             raise ValueError(f"max_vehicles must be a positive integer; got {max_vehicles!r}")
@@ -135,69 +111,23 @@ class ScaleNetObservation(gym.Wrapper):
         self.dt = model.dt
         # Builds the scenes the predictor reads, so on the predictor's own time grid (a
         # checkpoint may have been trained with T ≠ 8).
-        self.scene_builder = ConstantVelocityPredictor(
-            radius=self.radius,
-            history_steps=self.history_steps,
-            future_steps=self.future_steps,
-            dt=self.dt,
-        )
+        self.scene_builder = SceneBuilder(self.history_steps, self.dt, self.radius, model.name)
         self.history = VehicleHistory(steps=self.history_steps, dt=self.dt)
         self._last_action: Any = None
         self._history_ms = 0.0
         self._last_obs: dict | None = None
-        self._last_pose = (0.0, 0.0, 0.0)
-        m = max_vehicles
-        position = self.radius + _MOTION_BOUND
-        state_low = np.array(
-            [-position, -position, -_VELOCITY_BOUND, -_VELOCITY_BOUND, -np.pi], dtype=np.float32
+        self.observation_spec = spec.ObservationSpec(
+            max_vehicles, self.history_steps, self.future_steps, self.radius
         )
-        self._state_low, self._state_high = state_low, -state_low
-        self._position_bound = np.float32(position)
-        self.observation_space = spaces.Dict(
-            {
-                "observation": env.observation_space,
-                "nodes": spaces.Box(
-                    np.tile(state_low, (m + 1, 1)),
-                    np.tile(-state_low, (m + 1, 1)),
-                    dtype=np.float32,
-                ),
-                "edges": spaces.Box(0.0, 1.0, (m + 1, m + 1, 4), dtype=np.float32),
-                "node_mask": spaces.MultiBinary(m + 1),
-                "history": spaces.Box(
-                    np.tile(state_low, (self.history_steps, m + 1, 1)),
-                    np.tile(-state_low, (self.history_steps, m + 1, 1)),
-                    dtype=np.float32,
-                ),
-                "history_mask": spaces.MultiBinary((self.history_steps, m + 1)),
-                "predictions": spaces.Box(
-                    -position, position, (m, self.future_steps, 2), dtype=np.float32
-                ),
-                "prediction_mask": spaces.MultiBinary(m),
-            }
-        )
+        self.observation_space = self.observation_spec.space(env.observation_space)
 
     # ------------------------------------------------------------------ recording
 
-    @property
-    def _clock(self) -> float:
-        base = self.env.unwrapped
-        return base.steps / base.config["simulation_frequency"]
-
-    def _hook_road(self) -> None:
-        """Record every simulation frame: wrap this episode's ``road.step``."""
-        base = self.env.unwrapped
-        road = base.road
-        original = type(road).step.__get__(road)
-        frequency = base.config["simulation_frequency"]
-
-        def step(dt: float) -> None:
-            original(dt)
-            started = time.perf_counter()
-            # AbstractEnv._simulate increments ``steps`` after ``road.step``.
-            self.history.record((base.steps + 1) / frequency, road.vehicles)
-            self._history_ms += (time.perf_counter() - started) * 1e3
-
-        road.step = step
+    def _record_frame(self, now: float) -> None:
+        """Subscriber of every simulation frame (:func:`envs.highway.on_frames`)."""
+        started = time.perf_counter()
+        self.history.record(now, self.env.unwrapped.road.vehicles)
+        self._history_ms += (time.perf_counter() - started) * 1e3
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
         """Reset the env and the history, and observe.
@@ -210,11 +140,23 @@ class ScaleNetObservation(gym.Wrapper):
         config = self.env.unwrapped.config
         fit_simulation_frequency(config, user=config)  # refuses; never changes the config here
         obs, info = self.env.reset(seed=seed, options=options)
+        base = self.env.unwrapped
         self.history.reset()
-        self._hook_road()
-        self.history.record(self._clock, self.env.unwrapped.road.vehicles)
+        on_frames(base, self._record_frame)
+        self.history.record(frame_time(base), base.road.vehicles)
         self._last_action = None
         return self._observe(obs, info)
+
+    def resync(self) -> tuple[dict, dict]:
+        """Forget the history and observe the road as it is now (``observation`` left None).
+
+        For scenes built or edited by hand after ``reset`` (tests, tools): the edited vehicles
+        start with a one-frame history, as if they had just appeared.
+        """
+        base = self.env.unwrapped
+        self.history.reset()
+        self.history.record(frame_time(base), base.road.vehicles)
+        return self._observe(None, {})
 
     def step(self, action: Any) -> tuple[dict, float, bool, bool, dict]:
         """Step the env (its frames are recorded as they are simulated), and observe."""
@@ -222,7 +164,8 @@ class ScaleNetObservation(gym.Wrapper):
         self._history_ms = 0.0
         obs, reward, terminated, truncated, info = self.env.step(action)
         # Frames came through the hook; a no-op if the last one is already there.
-        self.history.record(self._clock, self.env.unwrapped.road.vehicles)
+        base = self.env.unwrapped
+        self.history.record(frame_time(base), base.road.vehicles)
         observation, info = self._observe(obs, info)
         # Some highway-env scenarios (merge-generic) return numpy bools; Gymnasium wants bool.
         return observation, reward, bool(terminated), bool(truncated), info
@@ -253,7 +196,7 @@ class ScaleNetObservation(gym.Wrapper):
         states, valid = self.history.grid(ids)
         history_ms = self._history_ms + (time.perf_counter() - started) * 1e3
         started = time.perf_counter()
-        scene, _ = self.scene_builder.scene_tensors([states], [valid], [0])
+        scene, _ = self.scene_builder([states], [valid], [0])
         graph_ms = (time.perf_counter() - started) * 1e3
         started = time.perf_counter()
         if self.oracle:
@@ -266,34 +209,18 @@ class ScaleNetObservation(gym.Wrapper):
         slots = min(len(ids), m + 1)
         graph_valid = scene.valid[0].numpy()  # [T, K+1]
         edges = normalize_edges(scene.edges[0, -1], scene.valid[0, -1]).numpy()
-        nodes = np.zeros((m + 1, 5), np.float32)
-        nodes[:slots] = scene.nodes[0, -1, :slots].numpy()
-        edge_obs = np.zeros((m + 1, m + 1, 4), np.float32)
-        edge_obs[:slots, :slots] = edges[:slots, :slots]
-        node_mask = np.zeros(m + 1, np.int8)
-        node_mask[:slots] = graph_valid[-1, :slots]
-        history = np.zeros((self.history_steps, m + 1, 5), np.float32)
-        history[:, :slots] = scene.states_last[0, :, :slots].numpy()
-        history_mask = np.zeros((self.history_steps, m + 1), np.int8)
-        history_mask[:, :slots] = graph_valid[:, :slots]
-        predictions = np.zeros((m, self.future_steps, 2), np.float32)
-        prediction_mask = np.zeros(m, np.int8)
         predicted = scene.target[0].numpy()
-        predictions[: slots - 1] = future[1:slots]
-        prediction_mask[: slots - 1] = predicted[1:slots]
-        observation = {
-            "observation": obs,
-            "nodes": np.clip(nodes, self._state_low, self._state_high),
-            "edges": np.clip(edge_obs, 0.0, 1.0),
-            "node_mask": node_mask,
-            "history": np.clip(history, self._state_low, self._state_high),
-            "history_mask": history_mask,
-            "predictions": np.clip(predictions, -self._position_bound, self._position_bound),
-            "prediction_mask": prediction_mask,
-        }
-        ego = self.env.unwrapped.vehicle
+        observation = self.observation_spec.empty()
+        observation[spec.NODES][:slots] = scene.nodes[0, -1, :slots].numpy()
+        observation[spec.EDGES][:slots, :slots] = edges[:slots, :slots]
+        observation[spec.NODE_MASK][:slots] = graph_valid[-1, :slots]
+        observation[spec.HISTORY][:, :slots] = scene.states_last[0, :, :slots].numpy()
+        observation[spec.HISTORY_MASK][:, :slots] = graph_valid[:, :slots]
+        observation[spec.PREDICTIONS][: slots - 1] = future[1:slots]
+        observation[spec.PREDICTION_MASK][: slots - 1] = predicted[1:slots]
+        observation[spec.EGO_POSE][:] = Pose.of_vehicle(self.env.unwrapped.vehicle).as_array()
+        observation = self.observation_spec.clip({spec.INNER: obs, **observation})
         self._last_obs = observation
-        self._last_pose = (float(ego.position[0]), float(ego.position[1]), float(ego.heading))
         slot_ids = np.full(m + 1, -1, dtype=np.int64)
         slot_ids[:slots] = ids[:slots]
         info = dict(info)
@@ -310,12 +237,33 @@ class ScaleNetObservation(gym.Wrapper):
 
     def _density(self, vehicles: int) -> float:
         base = self.env.unwrapped
-        lane_index = base.vehicle.lane_index
-        try:
-            lanes = len(base.road.network.graph[lane_index[0]][lane_index[1]])
-        except (KeyError, TypeError):
-            lanes = 1
-        return vehicles / (2.0 * self.radius / 1000.0) / max(lanes, 1)
+        lanes = lane_count(base.road, base.vehicle.lane_index)
+        return vehicles / (2.0 * self.radius / 1000.0) / lanes
+
+    # ------------------------------------------------------------------ truth
+
+    @property
+    def prediction_times(self) -> np.ndarray:
+        """``[F]`` offsets [s] of the predictions from the observation's time: dt … F·dt."""
+        return self.dt * np.arange(1, self.future_steps + 1)
+
+    def truth(self, ids: Any, times: Any) -> tuple[np.ndarray, np.ndarray]:
+        """Where vehicles were: world positions of ``ids`` at ``times`` (simulator clock [s]).
+
+        What predictions are scored against: ``ids`` are the history's stable ids (as in
+        ``info["slot_vehicle_ids"]``), ``times`` ascending and in the past. A time a vehicle was
+        not on the road then, or older than the history keeps (:meth:`truth_retained`), is
+        invalid.
+
+        Returns:
+            ``positions_world[len(ids), len(times), 2]`` and ``valid`` of the same leading shape.
+        """
+        states, valid = self.history.at([int(i) for i in ids], np.asarray(times, float))
+        return states[..., :2].transpose(1, 0, 2), valid.T
+
+    def truth_retained(self, time: float) -> bool:
+        """Whether :meth:`truth` still knows ``time`` (the history keeps the last few seconds)."""
+        return self.history.retained(time)
 
     # ------------------------------------------------------------------ rendering
 
@@ -341,30 +289,28 @@ class ScaleNetObservation(gym.Wrapper):
         if viewer is None:
             return frame
         world_surface = viewer.sim_surface
-        ego_x, ego_y, ego_heading = self._last_pose
-        cos, sin = np.cos(ego_heading), np.sin(ego_heading)
+        obs = self._last_obs
+        pose = Pose.of(obs[spec.EGO_POSE])
 
-        def to_pixels(points: np.ndarray) -> list[tuple[int, int]]:
-            world_x = ego_x + cos * points[:, 0] - sin * points[:, 1]
-            world_y = ego_y + sin * points[:, 0] + cos * points[:, 1]
-            return [world_surface.pos2pix(x, y) for x, y in zip(world_x, world_y, strict=True)]
+        def to_pixels(points_ego: np.ndarray) -> list[tuple[int, int]]:
+            world = pose.from_frame(np.asarray(points_ego, dtype=np.float64))
+            return [world_surface.pos2pix(x, y) for x, y in world]
 
         surface = pygame.surfarray.make_surface(np.swapaxes(frame, 0, 1))
-        obs = self._last_obs
         if self.draw_history:
-            for slot in range(obs["nodes"].shape[0]):
-                seen = obs["history_mask"][:, slot].astype(bool)
+            for slot in range(obs[spec.NODES].shape[0]):
+                seen = obs[spec.HISTORY_MASK][:, slot].astype(bool)
                 if seen.sum() >= 2:
                     pygame.draw.lines(
                         surface,
                         (150, 150, 150),
                         False,
-                        to_pixels(obs["history"][seen, slot, :2]),
+                        to_pixels(obs[spec.HISTORY][seen, slot, :2]),
                         2,
                     )
-        for slot in np.flatnonzero(obs["prediction_mask"]):
-            start = obs["nodes"][slot + 1, None, :2]
-            points = to_pixels(np.concatenate([start, obs["predictions"][slot]]))
+        for slot in np.flatnonzero(obs[spec.PREDICTION_MASK]):
+            start = obs[spec.NODES][slot + 1, None, :2]
+            points = to_pixels(np.concatenate([start, obs[spec.PREDICTIONS][slot]]))
             pygame.draw.lines(surface, (40, 180, 60), False, points, 2)
             for point in points[1:]:
                 pygame.draw.circle(surface, (20, 120, 40), point, 2)
@@ -375,35 +321,14 @@ class ScaleNetObservation(gym.Wrapper):
     def _oracle_future(self, ids: list[int], objects: dict[int, Any]) -> np.ndarray:
         """True positions at +dt … +F·dt of ``ids`` in the ego frame now, ``[K+1, F, 2]``.
 
-        A deep copy of the environment is simulated frame by frame with the ego holding its
-        current action (idle before the first step); a vehicle that leaves the road in the copy
-        keeps its last position.
+        A copy of the environment is simulated frame by frame with the ego holding its current
+        action (idle before the first step; :func:`envs.highway.simulate_env_ahead`).
         """
         base = self.env.unwrapped
-        sim = copy.deepcopy(base)
-        sim.road.__dict__.pop("step", None)  # the copy must not feed this wrapper's history
-        order = {id(v): i for i, v in enumerate(base.road.vehicles)}
-        tracked = [sim.road.vehicles[order[id(objects[vid])]] for vid in ids]
-        frequency = sim.config["simulation_frequency"]
-        per_step = int(frequency // sim.config["policy_frequency"])
+        tracked = [objects[vid] for vid in ids]
         horizon = self.future_steps * self.dt
-        n_frames = int(np.ceil(horizon * frequency - 1e-9))
-        positions = np.zeros((n_frames + 1, len(ids), 2))
-        positions[0] = [v.position for v in tracked]
-        action = self._last_action
-        for frame in range(1, n_frames + 1):
-            if action is not None and sim.steps % per_step == 0:
-                sim.action_type.act(action)
-            sim.road.act()
-            sim.road.step(1.0 / frequency)
-            sim.steps += 1
-            on_road = {id(v) for v in sim.road.vehicles}
-            positions[frame] = [
-                v.position if id(v) in on_road else positions[frame - 1, i]
-                for i, v in enumerate(tracked)
-            ]
-        frame_times = np.arange(n_frames + 1) / frequency
-        targets = self.dt * np.arange(1, self.future_steps + 1)
+        frame_times, positions = simulate_env_ahead(base, tracked, self._last_action, horizon)
+        targets = self.prediction_times
         world = np.stack(
             [
                 np.stack(
@@ -411,10 +336,8 @@ class ScaleNetObservation(gym.Wrapper):
                 )
                 for i in range(len(ids))
             ]
-        )  # [K+1, F, 2]
-        ego = base.vehicle
-        pose = np.array([*ego.position, ego.heading])
-        return positions_to_frame(world, pose).astype(np.float32)
+        ).reshape(len(ids), len(targets), 2)  # [K+1, F, 2]
+        return Pose.of_vehicle(base.vehicle).to_frame(world).astype(np.float32)
 
 
 def find_wrapper(env: gym.Env) -> ScaleNetObservation:

@@ -6,15 +6,14 @@ layer lives in :mod:`envs`, the agents in :mod:`agents`.
 
 from __future__ import annotations
 
-__version__ = "0.1.0"
-
+from scalenet_sim._version import __version__
 from scalenet_sim.graph import SceneGraph, build_scene_graph, build_scene_graph_batch
 from scalenet_sim.predictors import Prediction, Predictor, load_predictor
 
 
 def _register_envs() -> None:
-    # String entry points only: registering imports gymnasium, not highway-env or the wrapper.
-    from envs.registration import register_envs
+    # String entry points only: registering imports gymnasium, not highway-env, envs or agents.
+    from scalenet_sim.gym_ids import register_envs
 
     register_envs()
 

@@ -37,12 +37,16 @@ from typing import Literal
 import numpy as np
 import torch
 
+from scalenet_sim.frames import Pose
+
 __all__ = [
     "STATE_FIELDS",
     "EdgeNormalization",
+    "SceneBuilder",
     "SceneGraph",
     "SceneGraphBatch",
     "SceneTensors",
+    "as_batch",
     "build_scene_graph",
     "build_scene_graph_batch",
     "check_radius",
@@ -225,13 +229,8 @@ class SceneTensors:
         )
 
 
-def _wrap_angle(angle: torch.Tensor) -> torch.Tensor:
-    """Wrap angles to [-π, π]."""
-    return torch.atan2(torch.sin(angle), torch.cos(angle))
-
-
 def to_frame(states: torch.Tensor, origin: torch.Tensor) -> torch.Tensor:
-    """Express world-frame states in the frame of a pose.
+    """Express world-frame states in the frame of a pose (batched: one origin per leading index).
 
     Args:
         states: ``[..., 5]`` world-frame (x, y, vx, vy, heading).
@@ -239,37 +238,19 @@ def to_frame(states: torch.Tensor, origin: torch.Tensor) -> torch.Tensor:
             heading the frame's x axis (its velocity columns are ignored).
 
     Returns:
-        ``[..., 5]`` states in that frame: positions translated then rotated by −heading,
-        velocities rotated, headings relative to the frame's heading wrapped to [-π, π].
+        ``[..., 5]`` states in that frame (:meth:`scalenet_sim.frames.Pose.states_to_frame`).
     """
-    cos = torch.cos(origin[..., 4])
-    sin = torch.sin(origin[..., 4])
-    dx = states[..., 0] - origin[..., 0]
-    dy = states[..., 1] - origin[..., 1]
-    vx, vy = states[..., 2], states[..., 3]
-    return torch.stack(
-        (
-            cos * dx + sin * dy,
-            -sin * dx + cos * dy,
-            cos * vx + sin * vy,
-            -sin * vx + cos * vy,
-            _wrap_angle(states[..., 4] - origin[..., 4]),
-        ),
-        dim=-1,
-    )
+    return Pose.of(origin).states_to_frame(states)
 
 
 def positions_to_frame(points: np.ndarray, origin: np.ndarray) -> np.ndarray:
     """World positions ``[..., 2]`` in the frame of the pose ``origin`` (x, y, …, heading last).
 
-    The numpy counterpart of :func:`to_frame` for positions only (it calls it).
+    A shorthand for ``Pose.of(origin).to_frame(points)`` (:class:`scalenet_sim.frames.Pose`).
     """
-    points = np.asarray(points, dtype=np.float64)
-    states = np.zeros((*points.shape[:-1], 5))
-    states[..., :2] = points
-    pose = np.zeros(5)
-    pose[[0, 1, 4]] = np.asarray(origin, dtype=np.float64)[[0, 1, -1]]
-    return to_frame(torch.from_numpy(states), torch.from_numpy(pose)).numpy()[..., :2]
+    origin = np.asarray(origin, dtype=np.float64)
+    pose = Pose(origin[..., 0], origin[..., 1], origin[..., -1])
+    return pose.to_frame(np.asarray(points, dtype=np.float64))
 
 
 def edge_features(nodes: torch.Tensor, valid: torch.Tensor, ego: torch.Tensor) -> torch.Tensor:
@@ -431,7 +412,7 @@ class SceneGraphBatch:
         )
 
 
-def _as_batch(
+def as_batch(
     states: np.ndarray | Sequence[np.ndarray],
     valid: np.ndarray | Sequence[np.ndarray],
     ego: int | Sequence[int] | np.ndarray,
@@ -473,6 +454,66 @@ def _as_batch(
     return padded_states, padded_valid, egos.astype(np.int64), n_vehicles
 
 
+class SceneBuilder:
+    """Scene tensors (eqs. 1–5, batched) from world-frame arrays of a fixed history length.
+
+    What a predictor reads, built apart from any predictor: the wrapper builds its graph
+    observation with it (its history length taken from the predictor it serves), and
+    :class:`~scalenet_sim.predictors.Predictor` builds its inputs with it.
+
+    Args:
+        history_steps: T, the steps every scene must have.
+        dt: their spacing [s] (for messages).
+        radius: sensing radius [m] from the ego at the last step.
+        name: who needs this T (for messages).
+    """
+
+    def __init__(
+        self, history_steps: int = 8, dt: float = 0.5, radius: float = 50.0, name: str = "scene"
+    ) -> None:
+        check_radius(radius)
+        self.history_steps = int(history_steps)
+        self.dt = float(dt)
+        self.radius = float(radius)
+        self.name = name
+
+    def __call__(
+        self,
+        states: np.ndarray | Sequence[np.ndarray],
+        valid: np.ndarray | Sequence[np.ndarray],
+        ego: int | Sequence[int] | np.ndarray = 0,
+        *,
+        single: bool = False,
+    ) -> tuple[SceneTensors, np.ndarray]:
+        """Validate and pad a batch; returns the tensors and each scene's vehicle count.
+
+        Args:
+            states: ``[B, T, N, 5]`` or a sequence of B ``[T, N_b, 5]`` world-frame arrays.
+            valid: matching bool ``[B, T, N]`` or sequence of ``[T, N_b]``.
+            ego: one ego index for all scenes or one per scene.
+            single: the batch is one scene passed by a single-scene API (affects messages only).
+
+        Raises:
+            ValueError: bad arrays (:func:`validate_scene`), or T is not ``history_steps``.
+        """
+        padded_states, padded_valid, egos, n_vehicles = as_batch(
+            states, valid, ego, self.radius, single=single
+        )
+        if padded_states.shape[1] != self.history_steps:
+            raise ValueError(
+                f"{self.name} predicts from T = {self.history_steps} history steps "
+                f"({(self.history_steps - 1) * self.dt:g} s at {self.dt:g} s); got states with "
+                f"T = {padded_states.shape[1]}"
+            )
+        scene = scene_tensors(
+            torch.from_numpy(padded_states),
+            torch.from_numpy(padded_valid),
+            torch.from_numpy(egos),
+            self.radius,
+        )
+        return scene, n_vehicles
+
+
 def build_scene_graph_batch(
     states: np.ndarray | Sequence[np.ndarray],
     valid: np.ndarray | Sequence[np.ndarray],
@@ -490,7 +531,7 @@ def build_scene_graph_batch(
         radius: sensing radius in metres from the ego at the last step.
         single: the batch is one scene passed by a single-scene API (affects messages only).
     """
-    padded_states, padded_valid, egos, n_vehicles = _as_batch(
+    padded_states, padded_valid, egos, n_vehicles = as_batch(
         states, valid, ego, radius, single=single
     )
     tensors = scene_tensors(

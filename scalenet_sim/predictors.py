@@ -35,7 +35,7 @@ import numpy as np
 import torch
 
 from scalenet_sim.checkpoint import CheckpointInfo, load_checkpoint
-from scalenet_sim.graph import SceneTensors, _as_batch, check_radius, scene_tensors
+from scalenet_sim.graph import SceneBuilder, SceneTensors, check_radius
 from scalenet_sim.models import MODEL_TYPES, TrajectoryModel, build_model
 from scalenet_sim.models.common import MAX_DT, MAX_STEPS, constant_velocity
 
@@ -90,31 +90,10 @@ class Predictor(ABC):
     def predict_tensors(self, scene: SceneTensors) -> torch.Tensor:
         """``[B, N, F, 2]`` futures for the targets of ``scene`` (0 elsewhere)."""
 
-    def scene_tensors(
-        self,
-        states: np.ndarray | Sequence[np.ndarray],
-        valid: np.ndarray | Sequence[np.ndarray],
-        ego: int | Sequence[int] | np.ndarray = 0,
-        *,
-        single: bool = False,
-    ) -> tuple[SceneTensors, np.ndarray]:
-        """Validate and pad a batch; returns the tensors and each scene's vehicle count."""
-        padded_states, padded_valid, egos, n_vehicles = _as_batch(
-            states, valid, ego, self.radius, single=single
-        )
-        if padded_states.shape[1] != self.history_steps:
-            raise ValueError(
-                f"{self.name} predicts from T = {self.history_steps} history steps "
-                f"({(self.history_steps - 1) * self.dt:g} s at {self.dt:g} s); got states with "
-                f"T = {padded_states.shape[1]}"
-            )
-        scene = scene_tensors(
-            torch.from_numpy(padded_states),
-            torch.from_numpy(padded_valid),
-            torch.from_numpy(egos),
-            self.radius,
-        )
-        return scene, n_vehicles
+    @property
+    def scene_builder(self) -> SceneBuilder:
+        """What builds this predictor's inputs: scenes of its T on its dt, within its radius."""
+        return SceneBuilder(self.history_steps, self.dt, self.radius, name=self.name)
 
     def predict_batch(
         self,
@@ -142,7 +121,7 @@ class Predictor(ABC):
         *,
         single: bool,
     ) -> list[Prediction]:
-        scene, n_vehicles = self.scene_tensors(states, valid, ego, single=single)
+        scene, n_vehicles = self.scene_builder(states, valid, ego, single=single)
         with torch.inference_mode():
             future = self.predict_tensors(scene).float().cpu().numpy()
         target = scene.target.numpy()
@@ -224,8 +203,8 @@ class NeuralPredictor(Predictor):
         min_history: vehicles observed for fewer history steps than this are predicted at
             constant velocity instead. The learned models were trained on windows whose targets
             almost always have all 8 steps; with 5 steps or fewer (every vehicle in the first
-            2 s of an episode) the shipped ones are worse than constant velocity — 3.6× at one
-            step, measured by ``benchmarks/short_history.py``, which sets the default (6).
+            2 s of an episode) the shipped ones are worse than constant velocity
+            (``benchmarks/short_history.py`` measures it, see the README; it sets the default, 6).
             1 disables the floor.
     """
 

@@ -13,6 +13,7 @@ import torch
 import agents
 import scalenet_sim  # noqa: F401  (registers the ids)
 from agents.rule import IDMAgent, PlannerConfig, PredictivePlanner
+from envs.wrapper import find_wrapper
 
 SMALL = {"vehicles_count": 8, "duration": 4}
 
@@ -116,13 +117,7 @@ def _stopped_ahead(agent: agents.Agent, gap: float | None) -> tuple[gym.Env, dic
             Vehicle(road, lane.position(100.0 + gap, 0.0), lane.heading_at(100.0 + gap), 0.0)
         )
     # observe again, so the wrapper sees the constructed scene
-    wrapper = env
-    while not hasattr(wrapper, "history"):
-        wrapper = wrapper.env
-    wrapper.history.reset()
-    wrapper._hook_road()
-    wrapper.history.record(wrapper._clock, road.vehicles)
-    obs, info = wrapper._observe(None, {})
+    obs, info = find_wrapper(env).resync()
     return env, obs, info
 
 

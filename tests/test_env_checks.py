@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import scalenet_sim  # noqa: F401
-from envs.registration import SCENARIO_IDS
+from scalenet_sim.gym_ids import SCENARIO_IDS
 
 pytestmark = pytest.mark.slow
 

@@ -9,12 +9,8 @@ import gymnasium as gym
 import pytest
 
 import scalenet_sim  # noqa: F401
-from envs.registration import (
-    REFUSED,
-    SCENARIO_IDS,
-    fit_simulation_frequency,
-    highway_env_scenarios,
-)
+from envs.registration import fit_simulation_frequency
+from scalenet_sim.gym_ids import REFUSED, SCENARIO_IDS, highway_env_scenarios
 
 
 def test_the_source_reader_agrees_with_the_live_registry() -> None:
@@ -26,7 +22,7 @@ def test_the_source_reader_agrees_with_the_live_registry() -> None:
 
 def test_registering_does_not_import_highway_env() -> None:
     code = (
-        "import sys, gymnasium as gym, envs.registration as r; r.register_envs(); "
+        "import sys, gymnasium as gym, scalenet_sim.gym_ids as r; r.register_envs(); "
         "assert 'scalenet_sim/highway-v0' in gym.registry; "
         "print('highway_env' in sys.modules)"
     )
@@ -49,7 +45,7 @@ def test_a_refused_scenario_says_why_at_make_and_in_sweeps() -> None:
 
 
 def test_a_new_release_scenario_is_wrapped(monkeypatch: pytest.MonkeyPatch) -> None:
-    import envs.registration as registration
+    import scalenet_sim.gym_ids as registration
 
     fake = registration.HighwayScenario("brand-new-v0", "highway_env.envs.new_env:NewEnv", False)
     assert registration.scenario_refusal(fake) is None

@@ -300,7 +300,7 @@ def test_random_density_refuses_what_highway_env_cannot_honour() -> None:
 
 
 def test_every_scenario_is_registered_with_a_string_entry_point() -> None:
-    from envs.registration import REFUSED, SCENARIO_IDS
+    from scalenet_sim.gym_ids import REFUSED, SCENARIO_IDS
 
     for base_id in SCENARIO_IDS:
         spec = gym.spec(f"scalenet_sim/{base_id}")
@@ -396,7 +396,7 @@ def test_default_predictor_is_the_shipped_scalenet() -> None:
 
 
 def test_merge_ids_get_the_time_limit_highway_env_lacks() -> None:
-    from envs.registration import UNTRUNCATED_MAX_STEPS
+    from scalenet_sim.gym_ids import UNTRUNCATED_MAX_STEPS
 
     assert gym.spec("scalenet_sim/merge-v1").max_episode_steps == UNTRUNCATED_MAX_STEPS
     assert gym.spec("scalenet_sim/highway-v0").max_episode_steps is None  # has its duration

@@ -63,7 +63,9 @@ def test_scene_builder_follows_the_predictor_grid(tmp_path) -> None:
     wrapper = ScaleNetObservation(base, predictor=str(path))
     try:
         builder = wrapper.scene_builder
-        assert (builder.history_steps, builder.future_steps, builder.dt) == (5, 8, 0.5)
+        # the scene builder is no predictor: it has the predictor's history grid (T, dt)
+        assert (builder.history_steps, builder.dt) == (5, 0.5)
+        assert (wrapper.history_steps, wrapper.future_steps, wrapper.dt) == (5, 8, 0.5)
         assert builder.radius == wrapper.radius
         assert wrapper.history.steps == 5
     finally:

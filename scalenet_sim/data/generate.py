@@ -85,8 +85,13 @@ class GenerationConfig:
             problems.append(f"rollouts must be >= 1; got {self.rollouts}")
         if self.duration < 8.0:
             problems.append(f"duration must be >= 8 s (one 16-frame window); got {self.duration}")
-        for name in ("vehicles_count", "vehicles_density", "lanes_count", "congested_speed",
-                     "congested_density"):
+        for name in (
+            "vehicles_count",
+            "vehicles_density",
+            "lanes_count",
+            "congested_speed",
+            "congested_density",
+        ):
             lo, hi = getattr(self, name)
             if not 0 < lo <= hi:
                 problems.append(f"{name} must be a range 0 < lo <= hi; got {(lo, hi)}")
@@ -105,8 +110,9 @@ class GenerationConfig:
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict."""
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in
-                dataclasses.asdict(self).items()}
+        return {
+            k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()
+        }
 
 
 def _draw_traffic(config: GenerationConfig, seed: int) -> dict[str, Any]:
@@ -126,7 +132,8 @@ def rollout_highway(config: GenerationConfig, index: int) -> Rollout:
     """Simulate rollout ``index`` of ``config`` and record it on the 0.5 s grid."""
     import gymnasium as gym
     import highway_env  # noqa: F401  (registers the ids)
-    from highway_env.vehicle.behavior import IDMVehicle
+
+    from envs.highway import VehicleIds, drive_ego_by_idm, vehicle_lane, vehicle_state
 
     seed = config.seed + index
     traffic = _draw_traffic(config, seed)
@@ -146,17 +153,14 @@ def rollout_highway(config: GenerationConfig, index: int) -> Rollout:
     base = env.unwrapped
     # Every vehicle drives by IDM + MOBIL, the controlled one too.
     road = base.road
-    for i, vehicle in enumerate(road.vehicles):
-        if vehicle is base.vehicle:
-            road.vehicles[i] = IDMVehicle.create_from(vehicle)
+    drive_ego_by_idm(base)
     if traffic["congested"]:
         rng = np.random.default_rng(traffic["speed_seed"])
         for vehicle in road.vehicles:
             target = float(rng.uniform(*config.congested_speed))
             vehicle.target_speed = target
             vehicle.speed = min(vehicle.speed, target)
-    order: dict[int, int] = {}
-    keep: list[Any] = []  # holds every vehicle object so that no id() is ever reused
+    ids = VehicleIds()  # column of each vehicle: 0, 1, … in order of first sight
     rows: list[dict[int, tuple[np.ndarray, int, bool]]] = []
     clock: list[float] = []
     n_steps = round(config.duration / GRID_DT) + 1
@@ -167,26 +171,19 @@ def rollout_highway(config: GenerationConfig, index: int) -> Rollout:
             env.step(1)
         row = {}
         for vehicle in road.vehicles:
-            key = id(vehicle)
-            if key not in order:
-                order[key] = len(keep)
-                keep.append(vehicle)
-            x, y = vehicle.position
-            vx, vy = vehicle.velocity
-            lane = vehicle.lane_index[2] if vehicle.lane_index is not None else -1
-            row[order[key]] = (np.array([x, y, vx, vy, vehicle.heading]), lane,
-                               bool(vehicle.crashed))
+            row[ids(vehicle)] = (vehicle_state(vehicle), vehicle_lane(vehicle), vehicle.crashed)
         rows.append(row)
         clock.append(base.steps / config.simulation_frequency)
     env.close()
-    t, v = len(rows), len(keep)
+    t, v = len(rows), 1 + max((n for row in rows for n in row), default=-1)
     states = np.zeros((t, v, 5), dtype=np.float32)
     valid = np.zeros((t, v), dtype=bool)
     lane = np.full((t, v), -1, dtype=np.int16)
     crashed = np.zeros((t, v), dtype=bool)
     for f, row in enumerate(rows):
         for n, (state, lane_id, crash) in row.items():
-            states[f, n], valid[f, n], lane[f, n], crashed[f, n] = state, True, lane_id, crash
+            states[f, n], valid[f, n], lane[f, n] = state, True, lane_id
+            crashed[f, n] = bool(crash)
     source = {"env_id": config.env_id, "env_config": env_config, "traffic": traffic}
     return Rollout(states, valid, lane, crashed, np.asarray(clock), seed=seed, source=source)
 
@@ -262,7 +259,7 @@ def _manifest(config: GenerationConfig, directory: Path, count_windows, wall: fl
     import gymnasium
     import highway_env
 
-    from scalenet_sim import __version__
+    from scalenet_sim._version import __version__
 
     splits: dict[str, Any] = {}
     for split in SPLITS:
@@ -271,20 +268,24 @@ def _manifest(config: GenerationConfig, directory: Path, count_windows, wall: fl
         windows: dict[str, int] = {}
         for path in files:
             rollout = load_rollout(path)
-            counts["congested_rollouts"] += int(rollout.source.get("traffic", {}).get("congested",
-                                                                                     False))
+            counts["congested_rollouts"] += int(
+                rollout.source.get("traffic", {}).get("congested", False)
+            )
             for key, value in count_windows(rollout).items():
                 windows[key] = windows.get(key, 0) + value
-        splits[split] = {**counts, "windows": windows,
-                         "seeds": [int(p.stem) for p in files]}
+        splits[split] = {**counts, "windows": windows, "seeds": [int(p.stem) for p in files]}
     return {
         "format": "scalenet-sim/dataset",
         "format_version": 1,
         "config": config.to_dict(),
         "splits": splits,
-        "versions": {"scalenet-sim": __version__, "highway-env": highway_env.__version__
-                     if hasattr(highway_env, "__version__") else _dist_version("highway-env"),
-                     "gymnasium": gymnasium.__version__},
+        "versions": {
+            "scalenet-sim": __version__,
+            "highway-env": highway_env.__version__
+            if hasattr(highway_env, "__version__")
+            else _dist_version("highway-env"),
+            "gymnasium": gymnasium.__version__,
+        },
         "generation_wall_s_last_run": wall,
     }
 

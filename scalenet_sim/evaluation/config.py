@@ -97,7 +97,7 @@ def normalize_env_id(env_id: str) -> str:
         short = short.split(":", 1)[1]
     if short.startswith(f"{NAMESPACE}/"):
         short = short[len(NAMESPACE) + 1 :]
-    from envs.registration import REFUSED
+    from scalenet_sim.gym_ids import REFUSED
 
     if short in REFUSED:
         raise ValueError(

@@ -39,19 +39,13 @@ from typing import Any
 
 import numpy as np
 
+from envs.highway import restore_vehicle_constants
 from scalenet_sim.evaluation.config import NAMESPACE, EpisodeTask, density_key
 from scalenet_sim.evaluation.metrics import EpisodeTrace, classify_collision
+from scalenet_sim.frames import Pose
 
 __all__ = ["EpisodeOutcome", "failed_outcome", "load_agent", "run_episode", "versions"]
 
-_VEHICLE_MODULES = (
-    "highway_env.vehicle.kinematics",
-    "highway_env.vehicle.controller",
-    "highway_env.vehicle.behavior",
-    "highway_env.vehicle.objects",
-)
-_SIMPLE = (bool, int, float, str, tuple, list, type(None))
-_SNAPSHOT: dict[type, dict[str, Any]] | None = None
 _VERSIONS: dict[str, str] | None = None
 
 
@@ -78,9 +72,9 @@ def versions() -> dict[str, str]:
     if _VERSIONS is None:
         from importlib import metadata
 
-        import scalenet_sim
+        from scalenet_sim._version import __version__
 
-        found = {"scalenet_sim_version": scalenet_sim.__version__}
+        found = {"scalenet_sim_version": __version__}
         for column, dist in (
             ("highway_env_version", "highway-env"),
             ("gymnasium_version", "gymnasium"),
@@ -109,39 +103,6 @@ def load_agent(spec: str) -> Any:
 # ---------------------------------------------------------------------- process hygiene
 
 
-def _vehicle_classes() -> list[type]:
-    classes: dict[int, type] = {}
-    for name in _VEHICLE_MODULES:
-        module = importlib.import_module(name)
-        for obj in vars(module).values():
-            if isinstance(obj, type) and obj.__module__.startswith("highway_env"):
-                classes[id(obj)] = obj
-    return list(classes.values())
-
-
-def _constants(cls: type) -> dict[str, Any]:
-    return {
-        k: copy.copy(v)
-        for k, v in vars(cls).items()
-        if not k.startswith("__") and isinstance(v, _SIMPLE)
-    }
-
-
-def restore_vehicle_constants() -> None:
-    """Put highway-env's vehicle class constants back as this process first saw them."""
-    global _SNAPSHOT
-    if _SNAPSHOT is None:
-        _SNAPSHOT = {cls: _constants(cls) for cls in _vehicle_classes()}
-        return
-    for cls, saved in _SNAPSHOT.items():
-        now = _constants(cls)
-        for name in now.keys() - saved.keys():
-            delattr(cls, name)
-        for name, value in saved.items():
-            if name not in now or now[name] != value:
-                setattr(cls, name, copy.copy(value))
-
-
 def _prepare_process(seed: int) -> None:
     import torch
 
@@ -161,35 +122,14 @@ def _wrapper(env: Any) -> Any:
     return find_wrapper(env)
 
 
-def _leader(road: Any, ego: Any) -> tuple[float, float]:
-    """Bumper-to-bumper gap [m] and closing speed [m/s] to the leader on the ego's lane."""
-    lane_index = ego.lane_index
-    if not lane_index:
-        return math.nan, math.nan
-    front, _ = road.neighbour_vehicles(ego, lane_index)
-    if front is None:
-        return math.nan, math.nan
-    lane = road.network.get_lane(lane_index)
-    s_ego = lane.local_coordinates(ego.position)[0]
-    s_front = lane.local_coordinates(front.position)[0]
-    gap = s_front - s_ego - (ego.LENGTH + front.LENGTH) / 2.0
-    heading = lane.heading_at(s_ego)
-    direction = np.array([math.cos(heading), math.sin(heading)])
-    closing = float(np.dot(ego.velocity, direction) - np.dot(front.velocity, direction))
-    return float(gap), closing
-
-
 def _collision_kind(road: Any, ego: Any) -> str:
     """The side of the ego that its nearest crashed neighbour is on."""
-    others = [o for o in list(road.vehicles) + list(road.objects) if o is not ego]
-    crashed = [o for o in others if getattr(o, "crashed", False)] or others
-    if not crashed:  # cannot happen in highway-env: a collision has a partner
+    from envs.highway import collision_partner
+
+    partner = collision_partner(road, ego)
+    if partner is None:  # cannot happen in highway-env: a collision has a partner
         return "unknown"
-    partner = min(crashed, key=lambda o: float(np.linalg.norm(o.position - ego.position)))
-    offset = np.asarray(partner.position, float) - np.asarray(ego.position, float)
-    cos, sin = math.cos(ego.heading), math.sin(ego.heading)
-    dx = cos * offset[0] + sin * offset[1]
-    dy = -sin * offset[0] + cos * offset[1]
+    dx, dy = Pose.of_vehicle(ego).to_frame(np.asarray(partner.position, float))
     return classify_collision(
         dx, dy, (ego.LENGTH, ego.WIDTH), (partner.LENGTH, getattr(partner, "WIDTH", ego.WIDTH))
     )
@@ -198,19 +138,19 @@ def _collision_kind(road: Any, ego: Any) -> str:
 def ego_to_world(points_ego: np.ndarray, pose: tuple[float, float, float]) -> np.ndarray:
     """Positions ``[..., 2]`` in the ego frame of ``pose`` (x, y, heading) → world frame.
 
-    The inverse of :func:`scalenet_sim.graph.positions_to_frame`.
+    ``Pose.of(pose).from_frame(points_ego)`` (:class:`scalenet_sim.frames.Pose`).
     """
-    x, y, heading = pose
-    cos, sin = math.cos(heading), math.sin(heading)
-    points = np.asarray(points_ego, dtype=np.float64)
-    world = np.empty_like(points)
-    world[..., 0] = x + cos * points[..., 0] - sin * points[..., 1]
-    world[..., 1] = y + sin * points[..., 0] + cos * points[..., 1]
-    return world
+    return Pose.of(pose).from_frame(np.asarray(points_ego, dtype=np.float64))
 
 
 class _Recorder:
-    """Frames, observations and prediction scores of one episode."""
+    """Frames, observations and prediction scores of one episode.
+
+    It reads the simulator only through :mod:`envs.highway` (the ego's frames, its leader, the
+    collision partner) and the wrapper only through its public truth API
+    (:meth:`~envs.wrapper.ScaleNetObservation.truth`): the predictions an observation carries are
+    put into the world with the observation's own ``ego_pose``.
+    """
 
     def __init__(self, wrapper: Any) -> None:
         self.wrapper = wrapper
@@ -226,26 +166,22 @@ class _Recorder:
             "measured_density": [],
             "vehicles_in_range": [],
         }
+        self.offsets = wrapper.prediction_times  # [F] s after the observation
         self.pending: deque[tuple[float, np.ndarray, np.ndarray]] = deque()
         self.errors: list[np.ndarray] = []
         self.unscored = 0
-        self.score = wrapper.history.steps >= wrapper.future_steps
+        self.score = wrapper.history_steps >= len(self.offsets)
 
     def hook(self) -> None:
-        """Record every simulation frame of this episode (after the wrapper's own hook)."""
-        base = self.base
-        road = base.road
-        inner = road.step
+        """Record every simulation frame of this episode (after the wrapper's own subscriber)."""
+        from envs.highway import frame_time, on_frames
 
-        def step(dt: float) -> None:
-            inner(dt)
-            # AbstractEnv._simulate increments ``steps`` after ``road.step``.
-            self.frame((base.steps + 1) / self.frequency)
-
-        road.step = step
-        self.frame(base.steps / self.frequency)
+        on_frames(self.base, self.frame)
+        self.frame(frame_time(self.base))
 
     def frame(self, now: float) -> None:
+        from envs.highway import leader
+
         base = self.base
         ego = base.vehicle
         f = self.frames
@@ -253,7 +189,7 @@ class _Recorder:
         crashed = was_crashed or bool(ego.crashed)
         if crashed and not was_crashed:
             self.collision_kind = _collision_kind(base.road, ego)
-        gap, closing = _leader(base.road, ego)
+        gap, closing = leader(base.road, ego)
         f["time"].append(now)
         f["position"].append(np.array(ego.position, dtype=np.float64))
         f["speed"].append(float(ego.speed))
@@ -265,36 +201,36 @@ class _Recorder:
 
     def observe(self, observation: dict, info: dict) -> None:
         """Record one observation; queue its predictions; score those now 4 s old."""
+        from envs import spec
+        from envs.highway import frame_time
+
         o = self.observations
         o["prediction_ms"].append(float(info.get("prediction_ms", math.nan)))
         o["measured_density"].append(float(info.get("measured_density", math.nan)))
         o["vehicles_in_range"].append(float(info.get("vehicles_in_range", math.nan)))
-        now = self.base.steps / self.frequency
+        now = frame_time(self.base)
         if not self.score:
             return
-        ego = self.base.vehicle
-        pose = (float(ego.position[0]), float(ego.position[1]), float(ego.heading))
-        mask = np.asarray(observation["prediction_mask"], bool)
+        mask = np.asarray(observation[spec.PREDICTION_MASK], bool)
         ids = np.asarray(info["slot_vehicle_ids"])[1:][mask]
-        world = ego_to_world(np.asarray(observation["predictions"])[mask], pose)
+        pose = Pose.of(observation[spec.EGO_POSE])
+        world = pose.from_frame(np.asarray(observation[spec.PREDICTIONS], np.float64)[mask])
         self._score_due(now)
         if ids.size:
             self.pending.append((now, ids, world))
 
     def _score_due(self, now: float) -> None:
-        history = self.wrapper.history
-        horizon = self.wrapper.future_steps * self.wrapper.dt
+        horizon = float(self.offsets[-1])
         tolerance = 1e-6
+        back = float(self.offsets[0]) * np.arange(len(self.offsets) - 1, -1, -1)
         while self.pending and self.pending[0][0] + horizon <= now + tolerance:
             made, ids, world = self.pending.popleft()
-            target = made + horizon
-            # The grid at ``target`` reaches back (steps − 1)·dt; the history keeps ``horizon``.
-            if (now - target) + (history.steps - 1) * history.dt > history.horizon + tolerance:
+            times = (made + horizon) - back  # made + dt … made + F·dt
+            if not self.wrapper.truth_retained(float(times[0])):
                 self.unscored += len(ids)
                 continue
-            states, valid = history.grid([int(i) for i in ids], now=target)
-            future = states[-self.wrapper.future_steps :, :, :2].transpose(1, 0, 2)  # [K, F, 2]
-            seen = valid[-self.wrapper.future_steps :].all(axis=0)
+            future, valid = self.wrapper.truth(ids, times)  # [K, F, 2], [K, F]
+            seen = valid.all(axis=1)
             self.unscored += int((~seen).sum())
             if seen.any():
                 self.errors.append(np.linalg.norm(world[seen] - future[seen], axis=-1))
@@ -304,9 +240,7 @@ class _Recorder:
     ) -> EpisodeTrace:
         f, o = self.frames, self.observations
         self.unscored += sum(len(ids) for _, ids, _ in self.pending)
-        errors = (
-            np.concatenate(self.errors) if self.errors else np.zeros((0, self.wrapper.future_steps))
-        )
+        errors = np.concatenate(self.errors) if self.errors else np.zeros((0, len(self.offsets)))
         return EpisodeTrace(
             frame_dt=1.0 / self.frequency,
             time=np.asarray(f["time"], float),
@@ -325,7 +259,7 @@ class _Recorder:
             measured_density=np.asarray(o["measured_density"], float),
             vehicles_in_range=np.asarray(o["vehicles_in_range"], float),
             prediction_errors=errors,
-            prediction_dt=float(self.wrapper.dt),
+            prediction_dt=float(self.offsets[0]),
             predictions_unscored=int(self.unscored),
         )
 

@@ -1,0 +1,483 @@
+"""The one module that knows highway-env's internals; everything else asks it.
+
+What it offers, each written once:
+
+- **frames** — :func:`on_frames` calls subscribers after every simulation frame of an episode
+  (one instance hook on the episode's ``road.step``, shared by all subscribers: the wrapper's
+  history, the evaluator's recorder); :func:`frame_time` is the simulator's clock;
+- **looking ahead** — :func:`copy_env` (a deep copy that feeds no subscriber),
+  :func:`simulate_ahead` (frame by frame, then sampled at given times by :func:`interpolate`),
+  :func:`rollout_ego` (a stand-in of the ego under a meta-action), :func:`idm_decision` (what
+  highway-env's IDM/MOBIL would do in the ego's place);
+- **queries** — :func:`lane_count`, :func:`leader` (gap and closing speed),
+  :func:`collision_partner`, :func:`vehicle_state`, :func:`vehicle_lane`, :class:`VehicleIds`
+  (stable ids: highway-env vehicles have none), :func:`meta_action_indexes`;
+- **isolation** — :func:`frozen_rng` (a look-ahead leaves the road's generator as it was) and
+  :func:`restore_vehicle_constants` (highway-env's intersection envs rewrite class constants of
+  its vehicle classes for the whole process).
+
+highway-env facts this relies on (checked against 1.12): ``AbstractEnv._simulate`` calls
+``road.act()``, then ``road.step(1 / simulation_frequency)``, then increments ``steps``, once per
+frame, ``int(simulation_frequency // policy_frequency)`` frames per policy step, applying the
+action at the first frame of each step; ``road.vehicles`` holds the controlled vehicle.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import importlib
+import itertools
+import math
+import weakref
+from collections.abc import Callable, Iterable, Iterator
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "VehicleIds",
+    "bumper_gap",
+    "check_single_agent",
+    "collision_partner",
+    "copy_env",
+    "drive_ego_by_idm",
+    "frame_time",
+    "frozen_rng",
+    "idm_decision",
+    "interpolate",
+    "lane_count",
+    "leader",
+    "meta_action_indexes",
+    "on_frames",
+    "restore_vehicle_constants",
+    "rollout_ego",
+    "simulate_ahead",
+    "simulate_env_ahead",
+    "vehicle_lane",
+    "vehicle_state",
+]
+
+# ---------------------------------------------------------------------- frames
+
+
+def frame_time(base: Any, frames_ahead: int = 0) -> float:
+    """The simulator's clock [s]: ``steps / simulation_frequency`` (``frames_ahead`` later)."""
+    return (base.steps + frames_ahead) / base.config["simulation_frequency"]
+
+
+class _FrameHook:
+    """The instance attribute ``road.step`` of one episode.
+
+    It runs the road's own step, then every subscriber with the time of the frame just simulated.
+    """
+
+    def __init__(self, base: Any, road: Any) -> None:
+        self.base = base
+        self.original = type(road).step.__get__(road)
+        self.frequency = base.config["simulation_frequency"]
+        self.subscribers: list[Callable[[float], None]] = []
+
+    def __call__(self, dt: float) -> None:
+        self.original(dt)
+        # AbstractEnv._simulate increments ``steps`` after ``road.step``.
+        now = (self.base.steps + 1) / self.frequency
+        for subscriber in self.subscribers:
+            subscriber(now)
+
+
+def on_frames(base: Any, subscriber: Callable[[float], None]) -> None:
+    """Call ``subscriber(time)`` after every simulation frame of the episode now running.
+
+    One hook per episode, whatever the number of subscribers (they run in the order they
+    subscribed); ``reset`` builds a new road, so subscribe again after every reset.
+
+    Args:
+        base: the highway-env env (``env.unwrapped``), reset.
+        subscriber: called with the frame's time [s] (:func:`frame_time` of the new frame).
+    """
+    road = base.road
+    hook = road.__dict__.get("step")
+    if not isinstance(hook, _FrameHook):
+        hook = _FrameHook(base, road)
+        road.step = hook
+    hook.subscribers.append(subscriber)
+
+
+# ---------------------------------------------------------------------- looking ahead
+
+
+def copy_env(base: Any) -> Any:
+    """A deep copy of a highway-env env whose frames feed no subscriber of the original."""
+    road = base.road
+    hook = road.__dict__.pop("step", None)
+    try:
+        return copy.deepcopy(base)
+    finally:
+        if hook is not None:
+            road.step = hook
+
+
+def interpolate(times: np.ndarray, frame_times: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """``values[F+1, ...]`` recorded at ``frame_times`` → ``[len(times), ...]``, linearly."""
+    flat = values.reshape(values.shape[0], -1)
+    out = np.stack([np.interp(times, frame_times, flat[:, c]) for c in range(flat.shape[1])], -1)
+    return out.reshape(len(times), *values.shape[1:])
+
+
+def simulate_ahead(
+    advance: Callable[[int], np.ndarray], now: np.ndarray, horizon: float, frequency: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Record ``advance(frame)`` for every simulation frame of the next ``horizon`` seconds.
+
+    Args:
+        advance: simulates frame ``frame`` (1, 2, …) and returns what to record then.
+        now: what is recorded at frame 0 (the present).
+        horizon: [s] how far ahead.
+        frequency: [Hz] simulation frequency.
+
+    Returns:
+        ``(frame_times[F+1], values[F+1, ...])``, F = ⌈horizon · frequency⌉; sample them at any
+        times with :func:`interpolate`.
+    """
+    n_frames = int(np.ceil(horizon * frequency - 1e-9))
+    values = np.zeros((n_frames + 1, *np.shape(now)))
+    values[0] = now
+    for frame in range(1, n_frames + 1):
+        values[frame] = advance(frame)
+    return np.arange(n_frames + 1) / frequency, values
+
+
+def simulate_env_ahead(
+    base: Any, tracked: list[Any], action: Any, horizon: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Positions (world) of ``tracked`` vehicles of a copy of ``base``, frame by frame.
+
+    The copy runs as ``AbstractEnv._simulate`` would, with the ego holding ``action`` (None:
+    no action, i.e. the ego keeps its current set-points); a vehicle that leaves the road keeps
+    its last position.
+
+    Args:
+        base: the env (not changed).
+        tracked: vehicles of ``base.road.vehicles``.
+        action: the action to hold (applied at the first frame of every policy step).
+        horizon: [s] how far ahead.
+
+    Returns:
+        ``(frame_times[F+1], positions_world[F+1, len(tracked), 2])``.
+    """
+    sim = copy_env(base)
+    order = {id(v): i for i, v in enumerate(base.road.vehicles)}
+    copies = [sim.road.vehicles[order[id(v)]] for v in tracked]
+    frequency = sim.config["simulation_frequency"]
+    per_step = int(frequency // sim.config["policy_frequency"])
+    last = np.array([v.position for v in copies], dtype=float).reshape(len(copies), 2)
+
+    def advance(frame: int) -> np.ndarray:
+        nonlocal last
+        if action is not None and sim.steps % per_step == 0:
+            sim.action_type.act(action)
+        sim.road.act()
+        sim.road.step(1.0 / frequency)
+        sim.steps += 1
+        on_road = {id(v) for v in sim.road.vehicles}
+        last = np.array(
+            [v.position if id(v) in on_road else last[i] for i, v in enumerate(copies)],
+            dtype=float,
+        ).reshape(len(copies), 2)
+        return last
+
+    return simulate_ahead(advance, last.copy(), horizon, frequency)
+
+
+def rollout_ego(base: Any, label: str, horizon: float) -> tuple[np.ndarray, np.ndarray]:
+    """Poses of a stand-in of the ego that takes meta-action ``label`` now and then holds it.
+
+    A fresh ``MDPVehicle`` at the ego's state (its set-points, lane target and route copied) is
+    stepped on its own at the simulation frequency; nothing on the road moves or draws from the
+    road's generator (:func:`frozen_rng`).
+
+    Returns:
+        ``(frame_times[F+1], poses_world[F+1, 4])`` — x, y [m], heading [rad] (unwrapped along
+        the roll-out), speed [m/s].
+    """
+    from highway_env.vehicle.controller import MDPVehicle
+
+    ego = base.vehicle
+    road = ego.road
+    frequency = float(base.config["simulation_frequency"])
+    with frozen_rng(road):
+        clone = MDPVehicle(
+            road,
+            np.array(ego.position, dtype=float),
+            heading=float(ego.heading),
+            speed=float(ego.speed),
+            target_lane_index=ego.target_lane_index,
+            target_speed=float(ego.target_speed),
+            target_speeds=np.asarray(
+                getattr(ego, "target_speeds", MDPVehicle.DEFAULT_TARGET_SPEEDS)
+            ),
+            route=list(ego.route) if ego.route else None,
+        )
+
+        def pose() -> np.ndarray:
+            return np.array([*clone.position, clone.heading, clone.speed])
+
+        start = pose()
+        clone.act(label)
+
+        def advance(frame: int) -> np.ndarray:
+            clone.act()
+            clone.step(1.0 / frequency)
+            return pose()
+
+        frame_times, poses = simulate_ahead(advance, start, horizon, frequency)
+    poses[:, 2] = np.unwrap(poses[:, 2])
+    return frame_times, poses
+
+
+def idm_decision(base: Any, desired_speed: float | None) -> tuple[tuple, float]:
+    """What highway-env's IDM/MOBIL driver would do in the ego's place, now.
+
+    An ``IDMVehicle`` stand-in at the ego's state, with target speed ``desired_speed`` (None: the
+    top cruise set-point) and its lane-change timer expired (it decides now), is evaluated in the
+    ego's slot of ``road.vehicles`` (swapped back afterwards; the road's generator restored).
+
+    Returns:
+        ``(target_lane_index, acceleration [m/s²])`` of the stand-in.
+    """
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    ego = base.vehicle
+    road = ego.road
+    stand_in = IDMVehicle.create_from(ego)
+    stand_in.route = list(ego.route) if ego.route else ego.route  # its own copy: it pops it
+    top = float(np.max(ego.target_speeds)) if hasattr(ego, "target_speeds") else 30.0
+    stand_in.target_speed = desired_speed if desired_speed is not None else top
+    stand_in.timer = IDMVehicle.LANE_CHANGE_DELAY + 1.0  # decide now, at every policy step
+    slot = next(i for i, v in enumerate(road.vehicles) if v is ego)
+    with frozen_rng(road):
+        road.vehicles[slot] = stand_in
+        try:
+            stand_in.act()
+        finally:
+            road.vehicles[slot] = ego
+    return stand_in.target_lane_index, float(stand_in.action["acceleration"])
+
+
+def drive_ego_by_idm(base: Any) -> None:
+    """Swap the controlled vehicle in ``road.vehicles`` for an ``IDMVehicle`` at its state.
+
+    Data generation records traffic in which every vehicle drives by IDM + MOBIL: the controlled
+    vehicle object stays ``base.vehicle`` (the env's actions go to it) but no longer drives.
+    """
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    road = base.road
+    for i, vehicle in enumerate(road.vehicles):
+        if vehicle is base.vehicle:
+            road.vehicles[i] = IDMVehicle.create_from(vehicle)
+
+
+def meta_action_indexes(env: Any) -> dict[str, int]:
+    """Label → index of the env's ``DiscreteMetaAction``.
+
+    Raises:
+        TypeError: the env's action type is another one (named, with the config that fixes it).
+    """
+    from highway_env.envs.common.action import DiscreteMetaAction
+
+    action_type = getattr(env.unwrapped, "action_type", None)
+    if not isinstance(action_type, DiscreteMetaAction):
+        raise TypeError(
+            "rule-based agents drive through highway-env's DiscreteMetaAction; this env's action "
+            f"type is {type(action_type).__name__} (set config={{'action': {{'type': "
+            "'DiscreteMetaAction'}}}})"
+        )
+    return dict(action_type.actions_indexes)
+
+
+# ---------------------------------------------------------------------- queries
+
+
+def check_single_agent(env: Any) -> None:
+    """Refuse an env that is not a single-agent highway-env env (naming what it is).
+
+    Raises:
+        TypeError: not a highway-env ``AbstractEnv``.
+        ValueError: several controlled vehicles, or a multi-agent observation.
+    """
+    from highway_env.envs.common.abstract import AbstractEnv
+    from highway_env.envs.common.observation import MultiAgentObservation
+
+    base = env.unwrapped
+    if not isinstance(base, AbstractEnv):
+        raise TypeError(
+            "ScaleNetObservation wraps highway-env environments (highway_env.envs.common."
+            f"abstract.AbstractEnv); got {type(base).__module__}.{type(base).__name__}"
+        )
+    controlled = base.config.get("controlled_vehicles", 1)
+    if controlled != 1 or isinstance(
+        getattr(base, "observation_type", None), MultiAgentObservation
+    ):
+        raise ValueError(
+            "ScaleNetObservation needs a single-agent highway-env configuration; this one has "
+            f"controlled_vehicles={controlled} and observation "
+            f"{type(getattr(base, 'observation_type', None)).__name__}"
+        )
+
+
+def lane_count(road: Any, lane_index: tuple | None) -> int:
+    """Lanes of the road segment of ``lane_index`` (``(from, to, i)``); 1 if it is unknown."""
+    try:
+        return max(len(road.network.graph[lane_index[0]][lane_index[1]]), 1)
+    except (KeyError, TypeError, IndexError):
+        return 1
+
+
+def bumper_gap(center_distance: Any, length_a: float, length_b: float) -> Any:
+    """Bumper-to-bumper gap [m] of two vehicles ``center_distance`` apart along their lane."""
+    return center_distance - (length_a + length_b) / 2.0
+
+
+def leader(road: Any, vehicle: Any) -> tuple[float, float]:
+    """Gap [m] (bumper to bumper) and closing speed [m/s] to the leader on ``vehicle``'s lane.
+
+    NaN, NaN without a lane or a leader.
+    """
+    lane_index = vehicle.lane_index
+    if not lane_index:
+        return math.nan, math.nan
+    front, _ = road.neighbour_vehicles(vehicle, lane_index)
+    if front is None:
+        return math.nan, math.nan
+    lane = road.network.get_lane(lane_index)
+    s_ego = lane.local_coordinates(vehicle.position)[0]
+    s_front = lane.local_coordinates(front.position)[0]
+    gap = bumper_gap(s_front - s_ego, vehicle.LENGTH, front.LENGTH)
+    heading = lane.heading_at(s_ego)
+    direction = np.array([math.cos(heading), math.sin(heading)])
+    closing = float(np.dot(vehicle.velocity, direction) - np.dot(front.velocity, direction))
+    return float(gap), closing
+
+
+def collision_partner(road: Any, ego: Any) -> Any | None:
+    """The nearest crashed vehicle or object other than ``ego`` (any nearest, if none crashed)."""
+    others = [o for o in list(road.vehicles) + list(road.objects) if o is not ego]
+    crashed = [o for o in others if getattr(o, "crashed", False)] or others
+    if not crashed:
+        return None
+    return min(crashed, key=lambda o: float(np.linalg.norm(o.position - ego.position)))
+
+
+def vehicle_state(vehicle: Any) -> np.ndarray:
+    """``[5]`` float64 (x, y, vx, vy, heading) of a highway-env vehicle, world frame."""
+    x, y = vehicle.position
+    vx, vy = vehicle.velocity
+    return np.array([x, y, vx, vy, vehicle.heading], dtype=np.float64)
+
+
+def vehicle_lane(vehicle: Any) -> int:
+    """The lane number of ``vehicle``'s lane index, −1 without one."""
+    return vehicle.lane_index[2] if vehicle.lane_index is not None else -1
+
+
+class VehicleIds:
+    """Stable integer ids for vehicle objects, in order of first sight (0, 1, 2, …).
+
+    highway-env vehicles have no id. An object keeps its id while it lives; a new object gets a
+    new id even if Python reuses a dead one's address (the object is held weakly).
+    """
+
+    def __init__(self) -> None:
+        self._objects: dict[int, tuple[weakref.ref[Any], int]] = {}
+        self._counter = itertools.count()
+
+    def __call__(self, vehicle: Any) -> int:
+        """The id of ``vehicle`` (assigned on first sight)."""
+        key = id(vehicle)
+        entry = self._objects.get(key)
+        if entry is not None and entry[0]() is vehicle:
+            return entry[1]
+        new = next(self._counter)
+        self._objects[key] = (weakref.ref(vehicle), new)
+        return new
+
+    def forget(self, keep: Iterable[int]) -> None:
+        """Drop the objects that died or whose id is not in ``keep``."""
+        keep = set(keep)
+        objects = self._objects
+        for key in [k for k, (ref, vid) in objects.items() if ref() is None or vid not in keep]:
+            del objects[key]
+
+
+# ---------------------------------------------------------------------- isolation
+
+
+@contextlib.contextmanager
+def frozen_rng(road: Any) -> Iterator[None]:
+    """Restore the road's generator afterwards: route choices in a look-ahead draw from it."""
+    state = road.np_random.bit_generator.state
+    try:
+        yield
+    finally:
+        road.np_random.bit_generator.state = state
+
+
+_VEHICLE_MODULES = (
+    "highway_env.vehicle.kinematics",
+    "highway_env.vehicle.controller",
+    "highway_env.vehicle.behavior",
+    "highway_env.vehicle.objects",
+)
+_SIMPLE = (bool, int, float, str, tuple, list, type(None))
+
+
+class _ClassConstants:
+    """The simple class attributes of highway-env's vehicle classes, as first seen."""
+
+    def __init__(self) -> None:
+        self.saved: dict[type, dict[str, Any]] | None = None
+
+    @staticmethod
+    def _classes() -> list[type]:
+        classes: dict[int, type] = {}
+        for name in _VEHICLE_MODULES:
+            module = importlib.import_module(name)
+            for obj in vars(module).values():
+                if isinstance(obj, type) and obj.__module__.startswith("highway_env"):
+                    classes[id(obj)] = obj
+        return list(classes.values())
+
+    @staticmethod
+    def _constants(cls: type) -> dict[str, Any]:
+        return {
+            k: copy.copy(v)
+            for k, v in vars(cls).items()
+            if not k.startswith("__") and isinstance(v, _SIMPLE)
+        }
+
+    def restore(self) -> None:
+        if self.saved is None:
+            self.saved = {cls: self._constants(cls) for cls in self._classes()}
+            return
+        for cls, saved in self.saved.items():
+            now = self._constants(cls)
+            for name in now.keys() - saved.keys():
+                delattr(cls, name)
+            for name, value in saved.items():
+                if name not in now or now[name] != value:
+                    setattr(cls, name, copy.copy(value))
+
+
+_CONSTANTS = _ClassConstants()
+
+
+def restore_vehicle_constants() -> None:
+    """Put highway-env's vehicle class constants back as this process first saw them.
+
+    highway-env's intersection envs rewrite ``IDMVehicle.DISTANCE_WANTED`` and the comfort
+    accelerations on the classes, for the whole process: without this, an episode would depend on
+    what its process ran before. The first call takes the snapshot.
+    """
+    _CONSTANTS.restore()
