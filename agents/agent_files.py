@@ -26,7 +26,6 @@ explicitly. Spaces are recorded as data by :func:`space_to_json` / :func:`space_
 
 from __future__ import annotations
 
-import hashlib
 import io
 import json
 import os
@@ -48,7 +47,7 @@ from agents.rl_config import (
     hyperparameters,
     policy_kwargs,
 )
-from scalenet_sim.checkpoint import read_weights
+from scalenet_sim.checkpoint import read_weights, sha256_file
 
 __all__ = [
     "AGENT_FORMAT",
@@ -76,15 +75,6 @@ LEGACY_MODEL_FILE = "model.zip"  # SB3's pickled zip: refused by SB3Agent
 
 class AgentFileError(ValueError):
     """An agent or resume file that is refused: missing, foreign, corrupt, tampered or pickled."""
-
-
-def sha256_file(path: Path) -> str:
-    """The SHA-256 of a file, in hexadecimal (read in 1 MiB blocks)."""
-    digest = hashlib.sha256()
-    with path.open("rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 _BOX_DTYPES = ("float16", "float32", "float64", "int8", "int16", "int32", "int64", "uint8", "bool")

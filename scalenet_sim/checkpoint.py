@@ -51,6 +51,7 @@ __all__ = [
     "read_checkpoint_info",
     "read_weights",
     "save_checkpoint",
+    "sha256_file",
 ]
 
 FORMAT = "scalenet-sim/checkpoint"
@@ -74,7 +75,8 @@ class CheckpointInfo:
     package_version: str | None = None
 
 
-def _sha256(path: Path) -> str:
+def sha256_file(path: Path) -> str:
+    """The SHA-256 of a file, in hexadecimal (read in 1 MiB blocks)."""
     digest = hashlib.sha256()
     with path.open("rb") as handle:
         for block in iter(lambda: handle.read(1 << 20), b""):
@@ -120,7 +122,7 @@ def save_checkpoint(
         "model_type": model.model_type,
         "model_config": model.config.to_dict(),
         "weights_file": WEIGHTS_FILE,
-        "weights_sha256": _sha256(tmp_weights),
+        "weights_sha256": sha256_file(tmp_weights),
         "metadata": metadata or {},
         "package_version": __version__,
         "torch_version": torch.__version__,
@@ -330,7 +332,7 @@ def read_weights(
     """
     if not weights_path.is_file():
         raise error(f"{weights_path}: missing (named by {config_path})")
-    if _sha256(weights_path) != sha256:
+    if sha256_file(weights_path) != sha256:
         raise error(
             f"{weights_path}: SHA-256 does not match field 'weights_sha256' of {config_path} — the "
             "file is corrupt or was replaced"
