@@ -20,9 +20,9 @@ from scalenet_sim.checkpoint import (
     CONFIG_FILE,
     WEIGHTS_FILE,
     CheckpointError,
-    _sha256,
     load_checkpoint,
     save_checkpoint,
+    sha256_file,
 )
 from scalenet_sim.models import VLSTM, ScaleNet, ScaleNetConfig, VLSTMConfig
 from scalenet_sim.models.common import MAX_DEPTH, MAX_STEPS, MAX_WIDTH
@@ -53,7 +53,7 @@ def _damage_tensor(checkpoint: Path, name: str, index: int, value: float) -> Non
     save_file(tensors, str(weights))
     path = checkpoint / CONFIG_FILE
     document = json.loads(path.read_text())
-    document["weights_sha256"] = _sha256(weights)
+    document["weights_sha256"] = sha256_file(weights)
     path.write_text(json.dumps(document))
 
 

@@ -213,9 +213,9 @@ def test_corrupt_weights_are_named(checkpoint) -> None:
 def test_unreadable_weights_are_named(checkpoint) -> None:
     weights = checkpoint / WEIGHTS_FILE
     weights.write_bytes(b"not a safetensors file")
-    from scalenet_sim.checkpoint import _sha256
+    from scalenet_sim.checkpoint import sha256_file
 
-    _edit_config(checkpoint, weights_sha256=_sha256(weights))
+    _edit_config(checkpoint, weights_sha256=sha256_file(weights))
     with pytest.raises(CheckpointError, match=rf"{WEIGHTS_FILE}: not a readable safetensors"):
         load_checkpoint(checkpoint)
 
