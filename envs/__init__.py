@@ -1,4 +1,8 @@
-"""The Gymnasium layer of scalenet-sim: history, observation wrapper, density, registration."""
+"""The Gymnasium layer of scalenet-sim.
+
+The highway-env adapter, history, observation spec and wrapper, density, driver populations,
+registration.
+"""
 
 from __future__ import annotations
 
@@ -6,7 +10,7 @@ from scalenet_sim.gym_ids import register_envs
 
 register_envs()
 
-__all__ = ["RandomDensity", "ScaleNetObservation", "register_envs"]
+__all__ = ["DriverPopulation", "RandomDensity", "ScaleNetObservation", "register_envs"]
 
 
 def __getattr__(name: str):  # the wrappers import highway-env and torch: load them on use
@@ -18,4 +22,8 @@ def __getattr__(name: str):  # the wrappers import highway-env and torch: load t
         from envs.density import RandomDensity
 
         return RandomDensity
+    if name == "DriverPopulation":
+        from envs.traffic import DriverPopulation
+
+        return DriverPopulation
     raise AttributeError(name)

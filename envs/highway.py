@@ -46,9 +46,11 @@ __all__ = [
     "frozen_rng",
     "idm_decision",
     "interpolate",
+    "is_npc_driver",
     "lane_count",
     "leader",
     "meta_action_indexes",
+    "observe_inner",
     "on_frames",
     "restore_vehicle_constants",
     "rollout_ego",
@@ -56,6 +58,7 @@ __all__ = [
     "simulate_env_ahead",
     "vehicle_lane",
     "vehicle_state",
+    "warm_up",
 ]
 
 # ---------------------------------------------------------------------- frames
@@ -279,6 +282,71 @@ def drive_ego_by_idm(base: Any) -> None:
             road.vehicles[i] = IDMVehicle.create_from(vehicle)
 
 
+def is_npc_driver(vehicle: Any) -> bool:
+    """Whether ``vehicle`` drives by highway-env's IDM/MOBIL (an ``IDMVehicle``)."""
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    return isinstance(vehicle, IDMVehicle)
+
+
+def warm_up(base: Any, seconds: float, on_stand_in: Callable[[Any], None] | None = None) -> int:
+    """Simulate ``seconds`` with the ego driven by IDM/MOBIL, before the first observation.
+
+    An ``IDMVehicle`` stand-in takes the ego's place in ``road.vehicles`` (its target speed the
+    ego's) and every vehicle moves frame by frame exactly as in ``AbstractEnv._simulate``
+    without an action (frame subscribers see every frame); then the ego takes the stand-in's
+    state (position, heading, speed, lanes, crashed) and its cruise set-point is set to the
+    nearest one to its speed. ``env.time`` restarts at 0, so an episode's ``duration`` counts
+    from the end of the warm-up; the simulator's frame clock (``steps``) goes on.
+
+    Args:
+        base: the reset env (``env.unwrapped``).
+        seconds: [s] of warm-up (rounded to whole frames); 0 does nothing.
+        on_stand_in: called with the stand-in before the first frame (e.g. to give it the
+            ego's stable id).
+
+    Returns:
+        The frames simulated.
+    """
+    frequency = base.config["simulation_frequency"]
+    frames = round(seconds * frequency)
+    if frames <= 0:
+        return 0
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    ego, road = base.vehicle, base.road
+    stand_in = IDMVehicle.create_from(ego)
+    stand_in.route = list(ego.route) if ego.route else ego.route
+    if on_stand_in is not None:
+        on_stand_in(stand_in)
+    slot = next(i for i, v in enumerate(road.vehicles) if v is ego)
+    road.vehicles[slot] = stand_in
+    try:
+        for _ in range(frames):
+            road.act()
+            road.step(1.0 / frequency)
+            base.steps += 1
+    finally:
+        road.vehicles[slot] = ego
+    ego.position = np.array(stand_in.position, dtype=float)
+    ego.heading, ego.speed = float(stand_in.heading), float(stand_in.speed)
+    ego.lane_index, ego.lane = stand_in.lane_index, stand_in.lane
+    ego.target_lane_index = stand_in.target_lane_index
+    ego.crashed = stand_in.crashed
+    if hasattr(ego, "speed_to_index"):  # MDPVehicle: cruise at the set-point nearest its speed
+        ego.speed_index = ego.speed_to_index(ego.speed)
+        ego.target_speed = ego.index_to_speed(ego.speed_index)
+    elif hasattr(ego, "target_speed"):
+        ego.target_speed = ego.speed
+    base.time = 0.0
+    return frames
+
+
+def observe_inner(base: Any) -> Any:
+    """The env's own observation of the scene now (after the road was moved outside ``step``)."""
+    return base.observation_type.observe()
+
+
 def meta_action_indexes(env: Any) -> dict[str, int]:
     """Label → index of the env's ``DiscreteMetaAction``.
 
@@ -402,6 +470,10 @@ class VehicleIds:
         new = next(self._counter)
         self._objects[key] = (weakref.ref(vehicle), new)
         return new
+
+    def alias(self, vehicle: Any, like: Any) -> None:
+        """Give ``vehicle`` the id of ``like`` (a stand-in that takes its place for a while)."""
+        self._objects[id(vehicle)] = (weakref.ref(vehicle), self(like))
 
     def forget(self, keep: Iterable[int]) -> None:
         """Drop the objects that died or whose id is not in ``keep``."""

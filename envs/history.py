@@ -53,6 +53,10 @@ class VehicleHistory:
         """The stable id of a vehicle object (assigned on first sight)."""
         return self._ids(vehicle)
 
+    def alias(self, vehicle: Any, like: Any) -> None:
+        """Record ``vehicle`` (a stand-in in ``like``'s place) under ``like``'s id."""
+        self._ids.alias(vehicle, like)
+
     def record(self, time: float, vehicles: Iterable[Any]) -> list[int]:
         """Store one simulation frame at ``time`` [s]; returns the ids of ``vehicles``."""
         if time < self.now - _TOLERANCE:

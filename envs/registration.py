@@ -25,6 +25,7 @@ __all__ = [
     "fit_simulation_frequency",
     "make_random_density_env",
     "make_scalenet_env",
+    "make_traffic_env",
     "refuse_scenario",
 ]
 
@@ -126,12 +127,50 @@ def make_scalenet_env(
     max_vehicles: int = 16,
     radius: float = 50.0,
     render_mode: str | None = None,
+    warmup_s: float = 0.0,
 ) -> gym.Env:
     """Entry point of every ``scalenet_sim/<id>``: the highway-env id wrapped for prediction."""
     from envs.wrapper import ScaleNetObservation
 
     env = _make_base(base_id, config, render_mode)
-    return ScaleNetObservation(env, predictor=predictor, max_vehicles=max_vehicles, radius=radius)
+    return ScaleNetObservation(
+        env, predictor=predictor, max_vehicles=max_vehicles, radius=radius, warmup_s=warmup_s
+    )
+
+
+def make_traffic_env(
+    base_id: str = "highway-v0",
+    traffic: Any = "heterogeneous",
+    config: dict | None = None,
+    predictor: Any = "scalenet",
+    max_vehicles: int = 16,
+    radius: float = 50.0,
+    vehicles_count: tuple[int, int] = (20, 60),
+    vehicles_density: tuple[float, float] = (0.5, 2.5),
+    warmup_s: float = 5.0,
+    render_mode: str | None = None,
+) -> gym.Env:
+    """Entry point of the interacting-traffic ids (``highway-interactive-v0`` and kin).
+
+    Random density (:class:`envs.RandomDensity`: ``vehicles_count`` and ``vehicles_density``
+    drawn per episode, except a setting the user's ``config`` fixes, e.g. a sweep's density
+    axis) under a driver population (:class:`envs.traffic.DriverPopulation`), wrapped for
+    prediction with a warm-up.
+    """
+    from envs.density import RandomDensity
+    from envs.traffic import DriverPopulation
+    from envs.wrapper import ScaleNetObservation
+
+    fixed = config or {}
+    env = RandomDensity(
+        _make_base(base_id, config, render_mode),
+        None if "vehicles_count" in fixed else vehicles_count,
+        None if "vehicles_density" in fixed else vehicles_density,
+    )
+    env = DriverPopulation(env, traffic)
+    return ScaleNetObservation(
+        env, predictor=predictor, max_vehicles=max_vehicles, radius=radius, warmup_s=warmup_s
+    )
 
 
 def make_random_density_env(
@@ -143,7 +182,7 @@ def make_random_density_env(
     vehicles_density: tuple[float, float] = (0.5, 2.5),
     render_mode: str | None = None,
 ) -> gym.Env:
-    """Entry point of ``scalenet_sim/highway-random-density-v0``."""
+    """Entry point of ``scalenet_sim/highway-random-density-v0``: highway-env's own traffic."""
     from envs.density import RandomDensity
     from envs.wrapper import ScaleNetObservation
 

@@ -45,8 +45,10 @@ from envs.highway import (
     check_single_agent,
     frame_time,
     lane_count,
+    observe_inner,
     on_frames,
     simulate_env_ahead,
+    warm_up,
 )
 from envs.history import VehicleHistory
 from envs.registration import fit_simulation_frequency
@@ -88,6 +90,10 @@ class ScaleNetObservation(gym.Wrapper):
             :class:`~scalenet_sim.predictors.Predictor`, or ``"oracle"`` (privileged truth).
         max_vehicles: M, the number of non-ego slots.
         radius: sensing radius around the ego [m].
+        warmup_s: [s] simulated at every reset before the first observation, the ego driven by
+            IDM/MOBIL (:func:`envs.highway.warm_up`): traffic settles from its spawn transient
+            and every vehicle has a full history; the episode's ``duration`` counts from after
+            it, and ``info`` says ``warmup_s`` and whether the ego crashed during it.
     """
 
     def __init__(
@@ -96,6 +102,7 @@ class ScaleNetObservation(gym.Wrapper):
         predictor: str | Predictor = "scalenet",
         max_vehicles: int = 16,
         radius: float = 50.0,
+        warmup_s: float = 0.0,
     ) -> None:
         check_single_agent(env)
         super().__init__(env)
@@ -103,6 +110,13 @@ class ScaleNetObservation(gym.Wrapper):
             raise ValueError(f"max_vehicles must be a positive integer; got {max_vehicles!r}")
         self.max_vehicles = max_vehicles
         self.radius = float(radius)
+        if (
+            isinstance(warmup_s, bool)
+            or not isinstance(warmup_s, int | float)
+            or not (0.0 <= warmup_s < float("inf"))
+        ):
+            raise ValueError(f"warmup_s must be a number of seconds >= 0; got {warmup_s!r}")
+        self.warmup_s = float(warmup_s)
         self.oracle = isinstance(predictor, str) and predictor == ORACLE
         self.predictor = None if self.oracle else load_predictor(predictor, radius=self.radius)
         model = self.predictor or ConstantVelocityPredictor(radius=self.radius)
@@ -144,6 +158,12 @@ class ScaleNetObservation(gym.Wrapper):
         self.history.reset()
         on_frames(base, self._record_frame)
         self.history.record(frame_time(base), base.road.vehicles)
+        if self.warmup_s > 0:
+            ego = base.vehicle
+            warm_up(base, self.warmup_s, lambda stand_in: self.history.alias(stand_in, ego))
+            self.history.record(frame_time(base), base.road.vehicles)
+            obs = observe_inner(base)
+            info = {**info, "warmup_s": self.warmup_s, "warmup_crashed": bool(ego.crashed)}
         self._last_action = None
         return self._observe(obs, info)
 

@@ -31,6 +31,7 @@ __all__ = [
     "REFUSED",
     "SCENARIO_IDS",
     "TRAFFIC_FREE",
+    "TRAFFIC_IDS",
     "UNTRUNCATED_MAX_STEPS",
     "HighwayScenario",
     "highway_env_scenarios",
@@ -153,6 +154,16 @@ UNTRUNCATED_MAX_STEPS = 60
 _UNTRUNCATED_MODULES = ("highway_env.envs.merge_env",)
 
 
+#: The interacting-traffic family (:mod:`envs.traffic`): a driver population at random density,
+#: 5 s of warm-up; ``-fast`` on highway-fast-v0 (no NPC-NPC collision checks) for RL training.
+TRAFFIC_IDS = {
+    "highway-interactive-v0": {"base_id": "highway-v0", "traffic": "heterogeneous"},
+    "highway-aggressive-v0": {"base_id": "highway-v0", "traffic": "aggressive"},
+    "highway-interactive-fast-v0": {"base_id": "highway-fast-v0", "traffic": "heterogeneous"},
+    "highway-aggressive-fast-v0": {"base_id": "highway-fast-v0", "traffic": "aggressive"},
+}
+
+
 def register_envs() -> None:
     """Register every ``scalenet_sim/...`` id, wrapped or refused (idempotent, gymnasium only)."""
     for scenario in highway_env_scenarios():
@@ -177,3 +188,10 @@ def register_envs() -> None:
     random_id = f"{NAMESPACE}/highway-random-density-v0"
     if random_id not in gym.registry:
         gym.register(random_id, entry_point="envs.registration:make_random_density_env")
+    for env_id, kwargs in TRAFFIC_IDS.items():
+        if f"{NAMESPACE}/{env_id}" not in gym.registry:
+            gym.register(
+                f"{NAMESPACE}/{env_id}",
+                entry_point="envs.registration:make_traffic_env",
+                kwargs=dict(kwargs),
+            )

@@ -292,10 +292,12 @@ register_metric(
 )
 register_metric(
     "time_to_first_collision",
-    lambda t, p: float(t.time[t.first_crash]) if t.first_crash is not None else math.nan,
+    lambda t, p: (
+        float(t.time[t.first_crash] - t.time[0]) if t.first_crash is not None else math.nan
+    ),
     "s",
-    "Simulated time from the reset to the first frame at which the ego had collided; NaN "
-    "(left out of the mean) without a collision.",
+    "Simulated time from the first observation (the reset, or the end of a warm-up) to the "
+    "first frame at which the ego had collided; NaN (left out of the mean) without a collision.",
     "safety",
 )
 register_metric(

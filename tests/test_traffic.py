@@ -1,0 +1,160 @@
+"""Driver populations, braking waves, the warm-up, and the interacting-traffic ids."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import scalenet_sim  # noqa: F401
+from envs.traffic import PRESETS, DriverPopulation, Population, population
+from scalenet_sim.gym_ids import TRAFFIC_IDS
+
+
+def _highway(vehicles: int = 12, **config) -> gym.Env:
+    import highway_env  # noqa: F401
+
+    env = gym.make("highway-v0")
+    env.unwrapped.configure({"vehicles_count": vehicles, "simulation_frequency": 10, **config})
+    return env
+
+
+def _drivers(env: gym.Env) -> list[tuple[float, ...]]:
+    base = env.unwrapped
+    fields = ("target_speed", "TIME_WANTED", "DISTANCE_WANTED", "COMFORT_ACC_MAX",
+              "COMFORT_ACC_MIN", "POLITENESS", "LANE_CHANGE_MIN_ACC_GAIN", "LANE_CHANGE_DELAY",
+              "LANE_CHANGE_MAX_BRAKING_IMPOSED")  # fmt: skip
+    return [
+        tuple(float(getattr(v, f)) for f in fields)
+        for v in base.road.vehicles
+        if v is not base.vehicle
+    ]
+
+
+def test_presets_and_tables_are_validated_by_name() -> None:
+    assert PRESETS["default"] is None and {"heterogeneous", "aggressive"} <= set(PRESETS)
+    assert population("aggressive").max_imposed_braking == (3.0, 6.0)
+    custom = population({"time_gap": [1.0, 1.2], "name": "mine"})
+    assert custom.time_gap == (1.0, 1.2) and custom.name == "mine"
+    with pytest.raises(ValueError, match=r"traffic must be one of \['aggressive', 'default'"):
+        population("calm")
+    with pytest.raises(ValueError, match=r"unknown traffic field\(s\) \['time_headway'\]"):
+        population({"time_headway": (1, 2)})
+    with pytest.raises(ValueError, match=r"Population.politeness must lie in \[0, 1\]"):
+        Population("x", politeness=(0.0, 2.0))
+    with pytest.raises(ValueError, match=r"time_gap must be a range 0 <= lo <= hi"):
+        Population("x", time_gap=(2.0, 1.0))
+
+
+def test_every_npc_gets_its_own_driver_within_the_preset_and_the_seed_decides() -> None:
+    preset = PRESETS["heterogeneous"]
+    env = DriverPopulation(_highway(), "heterogeneous")
+    env.reset(seed=3)
+    drivers = _drivers(env)
+    assert len(drivers) == 12 and len(set(drivers)) == 12  # all different
+    for speed, gap, distance, acc, brake, polite, gain, delay, imposed in drivers:
+        assert preset.desired_speed[0] <= speed <= preset.desired_speed[1]
+        assert preset.comfort_acc[0] <= acc <= preset.comfort_acc[1]
+        assert preset.lane_change_gain[0] <= gain <= preset.lane_change_gain[1]
+        assert preset.lane_change_delay[0] <= delay <= preset.lane_change_delay[1]
+        assert preset.time_gap[0] <= gap <= preset.time_gap[1]
+        assert preset.min_gap[0] + 5.0 <= distance <= preset.min_gap[1] + 5.0
+        assert preset.comfort_brake[0] <= -brake <= preset.comfort_brake[1]
+        assert preset.politeness[0] <= polite <= preset.politeness[1]
+        assert preset.max_imposed_braking[0] <= imposed <= preset.max_imposed_braking[1]
+    env.reset(seed=3)
+    assert _drivers(env) == drivers
+    env.reset(seed=4)
+    assert _drivers(env) != drivers
+    _, info = env.reset(seed=3)
+    assert info["traffic"] == "heterogeneous"
+
+
+def test_the_default_preset_is_highway_envs_own_traffic_exactly() -> None:
+    plain, wrapped = _highway(), DriverPopulation(_highway(), "default")
+    plain.reset(seed=5)
+    _, info = wrapped.reset(seed=5)
+    assert info["traffic"] == "default"
+    for _ in range(4):
+        plain.step(1)
+        wrapped.step(1)
+    a = [tuple(v.position) for v in plain.unwrapped.road.vehicles]
+    b = [tuple(v.position) for v in wrapped.unwrapped.road.vehicles]
+    assert a == b
+
+
+def test_a_braker_brakes_hard_in_its_window_then_resumes() -> None:
+    table = {"name": "brakers", "braking_fraction": 1.0, "braking_window": (0.5, 0.5),
+             "braking_duration": (1.0, 1.0), "braking_speed_factor": (0.2, 0.2),
+             "desired_speed": (25.0, 25.0)}  # fmt: skip
+    env = DriverPopulation(_highway(vehicles=3, policy_frequency=2), table)
+    env.reset(seed=0)
+    npcs = [v for v in env.unwrapped.road.vehicles if v is not env.unwrapped.vehicle]
+    _, _, _, _, info = env.step(1)  # t = 0.5 s: braking starts
+    assert info["braking_now"] == 3
+    assert all(v.target_speed < 10.0 for v in npcs)
+    speeds = [v.speed for v in npcs]
+    _, _, _, _, info = env.step(1)
+    assert all(v.speed < s - 2.0 for v, s in zip(npcs, speeds, strict=True))  # > 4 m/s² braking
+    _, _, _, _, info = env.step(1)  # t = 1.5 s: over
+    assert info["braking_now"] == 0 and all(v.target_speed == 25.0 for v in npcs)
+
+
+@pytest.mark.slow
+def test_the_warm_up_fills_every_history_and_the_duration_counts_after_it() -> None:
+    env = gym.make(
+        "scalenet_sim/highway-interactive-v0",
+        predictor="cv",
+        config={"vehicles_count": 15, "vehicles_density": 1.0, "duration": 3},
+    )
+    obs, info = env.reset(seed=1)
+    assert info["warmup_s"] == 5.0 and info["warmup_crashed"] is False
+    assert env.unwrapped.config["vehicles_count"] == 15  # fixed by the config, not drawn
+    assert obs["history_mask"][:, 0].all()  # the ego: the full 3.5 s already
+    present = obs["node_mask"][1:].astype(bool)
+    assert present.any() and obs["history_mask"][:, 1:][:, present].all()
+    base = env.unwrapped
+    assert base.time == 0.0 and base.steps == 50  # 5 s of 10 Hz frames
+    steps, done = 0, False
+    while not done:
+        obs, _, terminated, truncated, info = env.step(1)
+        steps, done = steps + 1, terminated or truncated
+    assert steps == 3 or terminated  # 3 s at highway-v0's 1 Hz policy, after the warm-up
+    env.close()
+    with pytest.raises(ValueError, match="warmup_s must be a number of seconds >= 0"):
+        gym.make("scalenet_sim/highway-v0", predictor="cv", warmup_s=-1)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("env_id", sorted(TRAFFIC_IDS))
+def test_the_traffic_ids_pass_the_checkers(env_id: str) -> None:
+    import warnings
+
+    from gymnasium.utils.env_checker import check_env
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    env = gym.make(f"scalenet_sim/{env_id}", predictor="cv", vehicles_count=(10, 15))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        check_env(env, skip_render_check=True)
+        sb3_check_env(env, warn=False)
+    _, info = env.reset(seed=0)
+    assert info["traffic"] == TRAFFIC_IDS[env_id]["traffic"]
+    env.close()
+
+
+@pytest.mark.slow
+def test_the_fast_traffic_id_runs_in_spawned_vector_envs() -> None:
+    envs = gym.make_vec(
+        "scalenet_sim/highway-interactive-fast-v0",
+        num_envs=2,
+        vectorization_mode="async",
+        vector_kwargs={"context": "spawn"},
+        predictor="cv",
+        vehicles_count=(10, 12),
+    )
+    obs, _ = envs.reset(seed=0)
+    assert np.asarray(obs["history_mask"])[:, :, 0].all()
+    obs, *_ = envs.step(envs.action_space.sample())
+    assert envs.single_observation_space.contains({k: v[0] for k, v in obs.items()})
+    envs.close()
