@@ -47,7 +47,7 @@ from agents.rl_config import (
     hyperparameters,
     policy_kwargs,
 )
-from scalenet_sim.checkpoint import read_weights, sha256_file
+from scalenet_sim.checkpoint import check_weights_fields, read_weights, sha256_file
 
 __all__ = [
     "AGENT_FORMAT",
@@ -329,14 +329,7 @@ def read_agent(directory: Path) -> tuple[dict[str, Any], Any]:
     hyperparameters, observation_space, action_space = _recorded_policy(
         document, config, config_path
     )
-    weights_file = document.get("weights_file")
-    if not isinstance(weights_file, str) or Path(weights_file).name != weights_file:
-        raise AgentFileError(
-            f"{config_path}: field 'weights_file' must be a file name inside the agent directory; "
-            f"got {weights_file!r}"
-        )
-    if not isinstance(document.get("weights_sha256"), str):
-        raise AgentFileError(f"{config_path}: field 'weights_sha256' is missing or not a string")
+    weights_file = check_weights_fields(document, config_path, "agent", error=AgentFileError)
     try:
         model = _build_model(config, hyperparameters, observation_space, action_space)
     except (KeyError, ValueError, TypeError, AssertionError) as error:

@@ -181,15 +181,24 @@ def make_random_density_env(
     vehicles_count: tuple[int, int] = (20, 60),
     vehicles_density: tuple[float, float] = (0.5, 2.5),
     render_mode: str | None = None,
+    warmup_s: float = 0.0,
 ) -> gym.Env:
-    """Entry point of ``scalenet_sim/highway-random-density-v0``: highway-env's own traffic."""
-    from envs.density import RandomDensity
-    from envs.wrapper import ScaleNetObservation
+    """Entry point of ``scalenet_sim/highway-random-density-v0``: highway-env's own traffic.
 
-    env = RandomDensity(
-        _make_base("highway-v0", config, render_mode), vehicles_count, vehicles_density
+    :func:`make_traffic_env` with the ``default`` population (no driver drawn) and no warm-up.
+    """
+    return make_traffic_env(
+        "highway-v0",
+        None,
+        config,
+        predictor,
+        max_vehicles,
+        radius,
+        vehicles_count,
+        vehicles_density,
+        warmup_s,
+        render_mode,
     )
-    return ScaleNetObservation(env, predictor=predictor, max_vehicles=max_vehicles, radius=radius)
 
 
 def refuse_scenario(base_id: str, reason: str, **_: Any) -> gym.Env:

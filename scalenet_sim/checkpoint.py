@@ -47,6 +47,7 @@ __all__ = [
     "WEIGHTS_FILE",
     "CheckpointError",
     "CheckpointInfo",
+    "check_weights_fields",
     "load_checkpoint",
     "read_checkpoint_info",
     "read_weights",
@@ -249,14 +250,7 @@ def _read_config(path: str | os.PathLike[str]) -> tuple[CheckpointInfo, dict[str
     metadata = document.get("metadata", {})
     if not isinstance(metadata, dict):
         raise CheckpointError(f"{config_path}: field 'metadata' must be an object")
-    weights_file = document.get("weights_file", WEIGHTS_FILE)
-    if not isinstance(weights_file, str) or Path(weights_file).name != weights_file:
-        raise CheckpointError(
-            f"{config_path}: field 'weights_file' must be a file name inside the checkpoint "
-            f"directory; got {weights_file!r}"
-        )
-    if not isinstance(document.get("weights_sha256"), str):
-        raise CheckpointError(f"{config_path}: field 'weights_sha256' is missing or not a string")
+    check_weights_fields(document, config_path, "checkpoint", WEIGHTS_FILE)
     info = CheckpointInfo(
         path=directory,
         model_type=model_type,
@@ -300,6 +294,36 @@ def _check_values(tensors: dict[str, torch.Tensor], order: list[str], weights_pa
                 f"{weights_path}: tensor {name!r} is a batch-norm variance but holds negative "
                 f"values (min {low:g}); expected every entry >= 0"
             )
+
+
+def check_weights_fields(
+    document: dict[str, Any],
+    config_path: Path,
+    what: str,
+    default: str | None = None,
+    error: type[ValueError] = CheckpointError,
+) -> str:
+    """Check the ``weights_file`` and ``weights_sha256`` fields of a config document.
+
+    Args:
+        document: the parsed ``config.json``.
+        config_path: its path, for messages.
+        what: ``"checkpoint"`` or ``"agent"``, for messages.
+        default: the weights file when the field is absent (None: the field is required).
+        error: the exception raised.
+
+    Returns:
+        The weights file's name (inside the directory of ``config_path``).
+    """
+    weights_file = document.get("weights_file", default)
+    if not isinstance(weights_file, str) or Path(weights_file).name != weights_file:
+        raise error(
+            f"{config_path}: field 'weights_file' must be a file name inside the {what} "
+            f"directory; got {weights_file!r}"
+        )
+    if not isinstance(document.get("weights_sha256"), str):
+        raise error(f"{config_path}: field 'weights_sha256' is missing or not a string")
+    return weights_file
 
 
 def read_weights(
