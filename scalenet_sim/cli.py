@@ -273,30 +273,13 @@ def _add_train(commands: argparse._SubParsersAction) -> None:
     # Adapters: the flags users know give each phase of the tuple fields `epochs` and `lr` a flag
     # of its own, and `init_from` (a path or a tuple of paths) is a repeatable flag.
     epochs, lr = TrainConfig.epochs, TrainConfig.lr
-    run.add_argument(
-        "--epochs",
-        type=int,
-        default=epochs[0],
-        help=f"epochs of phase 1 (the paper: 100) (default: {epochs[0]})",
-    )
-    run.add_argument(
-        "--epochs2",
-        type=int,
-        default=epochs[1],
-        help=f"epochs of phase 2 (the paper: 50) (default: {epochs[1]})",
-    )
-    run.add_argument(
-        "--lr",
-        type=float,
-        default=lr[0],
-        help=f"initial learning rate of phase 1 (default: {lr[0]})",
-    )
-    run.add_argument(
-        "--lr2",
-        type=float,
-        default=lr[1],
-        help=f"initial learning rate of phase 2 (default: {lr[1]})",
-    )
+    for flag, kind, default, text in (
+        ("--epochs", int, epochs[0], "epochs of phase 1 (the paper: 100)"),
+        ("--epochs2", int, epochs[1], "epochs of phase 2 (the paper: 50)"),
+        ("--lr", float, lr[0], "initial learning rate of phase 1"),
+        ("--lr2", float, lr[1], "initial learning rate of phase 2"),
+    ):
+        run.add_argument(flag, type=kind, default=default, help=f"{text} (default: {default})")
     run.add_argument(
         "--init-from",
         action="append",
