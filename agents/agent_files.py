@@ -47,7 +47,12 @@ from agents.rl_config import (
     hyperparameters,
     policy_kwargs,
 )
-from scalenet_sim.checkpoint import check_weights_fields, read_weights, sha256_file
+from scalenet_sim.checkpoint import (
+    check_format,
+    check_weights_fields,
+    read_weights,
+    sha256_file,
+)
 
 __all__ = [
     "AGENT_FORMAT",
@@ -358,19 +363,13 @@ def _read_document(directory: Path) -> dict[str, Any]:
         document = json.loads(config_path.read_text())
     except (UnicodeDecodeError, json.JSONDecodeError) as error:
         raise AgentFileError(f"{config_path}: not valid JSON ({error})") from None
-    if not isinstance(document, dict) or document.get("format") != AGENT_FORMAT:
-        if (directory / LEGACY_MODEL_FILE).exists() and not (directory / POLICY_FILE).exists():
-            raise legacy_error(directory / LEGACY_MODEL_FILE)
-        found = document.get("format") if isinstance(document, dict) else type(document).__name__
-        raise AgentFileError(
-            f"{config_path}: field 'format' is {found!r}, expected {AGENT_FORMAT!r} — not a "
-            "scalenet-sim agent"
-        )
-    if document.get("format_version") != AGENT_FORMAT_VERSION:
-        raise AgentFileError(
-            f"{config_path}: field 'format_version' is {document.get('format_version')!r}; this "
-            f"version of scalenet-sim reads version {AGENT_FORMAT_VERSION}"
-        )
+    legacy = (directory / LEGACY_MODEL_FILE).exists() and not (directory / POLICY_FILE).exists()
+    foreign = not isinstance(document, dict) or document.get("format") != AGENT_FORMAT
+    if foreign and legacy:
+        raise legacy_error(directory / LEGACY_MODEL_FILE)
+    check_format(
+        document, config_path, AGENT_FORMAT, AGENT_FORMAT_VERSION, "agent", error=AgentFileError
+    )
     return document
 
 

@@ -47,6 +47,7 @@ __all__ = [
     "WEIGHTS_FILE",
     "CheckpointError",
     "CheckpointInfo",
+    "check_format",
     "check_weights_fields",
     "load_checkpoint",
     "read_checkpoint_info",
@@ -227,17 +228,7 @@ def _read_config(path: str | os.PathLike[str]) -> tuple[CheckpointInfo, dict[str
     if not config_path.is_file():
         raise CheckpointError(f"{config_path}: missing (a checkpoint needs {CONFIG_FILE})")
     document = _parse_config(config_path)
-    if not isinstance(document, dict) or document.get("format") != FORMAT:
-        found = document.get("format") if isinstance(document, dict) else type(document).__name__
-        raise CheckpointError(
-            f"{config_path}: field 'format' is {found!r}, expected {FORMAT!r} — not a scalenet-sim "
-            "checkpoint"
-        )
-    if document.get("format_version") != FORMAT_VERSION:
-        raise CheckpointError(
-            f"{config_path}: field 'format_version' is {document.get('format_version')!r}; this "
-            f"version of scalenet-sim reads version {FORMAT_VERSION}"
-        )
+    check_format(document, config_path, FORMAT, FORMAT_VERSION, "checkpoint")
     model_type = document.get("model_type")
     if model_type not in MODEL_TYPES:
         raise CheckpointError(
@@ -294,6 +285,33 @@ def _check_values(tensors: dict[str, torch.Tensor], order: list[str], weights_pa
                 f"{weights_path}: tensor {name!r} is a batch-norm variance but holds negative "
                 f"values (min {low:g}); expected every entry >= 0"
             )
+
+
+def check_format(
+    document: Any,
+    config_path: Path,
+    name: str,
+    version: int,
+    what: str,
+    error: type[ValueError] = CheckpointError,
+) -> None:
+    """Check that a parsed ``config.json`` is an object of format ``name``, version ``version``.
+
+    Raises:
+        ``error``: naming the field (``format`` or ``format_version``), what it holds and what
+        was expected.
+    """
+    if not isinstance(document, dict) or document.get("format") != name:
+        found = document.get("format") if isinstance(document, dict) else type(document).__name__
+        raise error(
+            f"{config_path}: field 'format' is {found!r}, expected {name!r} — not a scalenet-sim "
+            f"{what}"
+        )
+    if document.get("format_version") != version:
+        raise error(
+            f"{config_path}: field 'format_version' is {document.get('format_version')!r}; this "
+            f"version of scalenet-sim reads version {version}"
+        )
 
 
 def check_weights_fields(
