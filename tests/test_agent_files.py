@@ -12,7 +12,6 @@ import dataclasses
 import hashlib
 import io
 import json
-import os
 import pathlib
 import pickle
 import shutil
@@ -351,7 +350,6 @@ def test_resume_refuses_a_checkpoint_signed_with_another_users_key(
     assert not marker.exists()
 
 
-@pytest.mark.skipif(not hasattr(os, "getuid"), reason="POSIX file modes")
 def test_a_key_others_can_read_is_refused(tmp_path: Path) -> None:
     run = tmp_path / "run"
     run.mkdir()

@@ -157,8 +157,8 @@ def _alive(pid: int) -> bool:
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads the process table from /proc")
 def test_workers_exit_within_seconds_of_a_kill_9_of_the_sweep(tmp_path: Path) -> None:
+    """Linux: the workers are found in /proc (this project's machines and CI are Linux)."""
     config = tmp_path / "orphans.toml"
     config.write_text(
         'agents = ["test_sweep_faults:HangAgent"]\nepisodes = 2\n'
