@@ -93,8 +93,8 @@ def field_help(cls: type, name: str) -> str:
     return _plain(doc)
 
 
-def tuple_parser(kind: type, length: int = 2) -> Callable[[str], tuple]:
-    """An argparse ``type`` for ``length`` comma-separated ``kind`` values.
+def tuple_parser(kind: type, length: int | None = 2) -> Callable[[str], tuple]:
+    """An argparse ``type`` for ``length`` comma-separated ``kind`` values (None: any number ≥ 1).
 
     A pair also accepts a single value ``V``, meaning ``V,V``.
     """
@@ -105,7 +105,13 @@ def tuple_parser(kind: type, length: int = 2) -> Callable[[str], tuple]:
         parts = text.split(",")
         if pair and len(parts) == 1:
             parts = parts * 2
-        if len(parts) != length:
+        if length is None:
+            parts = [part.strip() for part in parts if part.strip()]
+            if not parts:
+                raise argparse.ArgumentTypeError(
+                    f"expected one or more values {shape}; got {text!r}"
+                )
+        elif len(parts) != length:
             expected = "LO,HI or a single value" if pair else f"{length} values {shape}"
             raise argparse.ArgumentTypeError(f"expected {expected}; got {text!r}")
         try:
@@ -118,7 +124,9 @@ def tuple_parser(kind: type, length: int = 2) -> Callable[[str], tuple]:
     return parse
 
 
-def _tuple_metavar(length: int) -> str:
+def _tuple_metavar(length: int | None) -> str:
+    if length is None:
+        return "A[,B,...]"
     return "LO,HI" if length == 2 else ",".join("ABCDEFGHIJ"[:length])
 
 
@@ -149,6 +157,8 @@ def _argument_spec(hint: Any, default: Any, where: str) -> dict[str, Any]:
         return {"type": hint}
     if origin is tuple:
         kinds = typing.get_args(hint)
+        if len(kinds) == 2 and kinds[1] is Ellipsis:  # tuple[X, ...]: any number of values
+            return {"type": tuple_parser(kinds[0], None), "metavar": _tuple_metavar(None)}
         if kinds and Ellipsis not in kinds and all(k is kinds[0] for k in kinds):
             return {
                 "type": tuple_parser(kinds[0], len(kinds)),

@@ -69,3 +69,23 @@ def test_dataset_is_deterministic_split_by_seed_and_resumable(tmp_path) -> None:
     # A different config in the same directory is refused, not mixed in.
     with pytest.raises(ValueError, match="different config"):
         generate_dataset(GenerationConfig(rollouts=6, seed=100, **SMALL), tmp_path / "one")
+
+
+def test_rollouts_draw_a_driver_population_from_the_mixture(tmp_path) -> None:
+    with pytest.raises(ValueError, match=r"traffic must name presets of envs.traffic"):
+        GenerationConfig(traffic=("calm",), **SMALL)
+    config = GenerationConfig(rollouts=4, seed=7, traffic=("default", "aggressive"), **SMALL)
+    drawn = [rollout_highway(config, i).source["traffic"]["population"] for i in range(4)]
+    assert set(drawn) <= {"default", "aggressive"} and len(set(drawn)) == 2
+    # the same seed with highway-env's own drivers only: the population changes the traffic
+    index = drawn.index("aggressive")
+    plain = GenerationConfig(rollouts=4, seed=7, **SMALL)
+    mixed_rollout, plain_rollout = rollout_highway(config, index), rollout_highway(plain, index)
+    assert plain_rollout.source["traffic"]["population"] == "default"
+    assert not np.array_equal(mixed_rollout.states, plain_rollout.states)
+    manifest = generate_dataset(config, tmp_path / "mixed", progress=False)
+    populations = {}
+    for split in manifest["splits"].values():
+        for name, count in split["populations"].items():
+            populations[name] = populations.get(name, 0) + count
+    assert populations == {name: drawn.count(name) for name in set(drawn)}

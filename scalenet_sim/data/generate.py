@@ -69,6 +69,9 @@ class GenerationConfig:
     """``vehicles_density`` range of congested rollouts."""
     split: tuple[float, float, float] = (0.8, 0.1, 0.1)
     """Fractions of rollout indices for train / val / test."""
+    traffic: tuple[str, ...] = ("default",)
+    """Driver populations (presets of envs.traffic) drawn uniformly per rollout; default is
+    highway-env's own drivers."""
 
     def __post_init__(self) -> None:
         problems = []
@@ -99,6 +102,15 @@ class GenerationConfig:
             problems.append(f"congested_fraction must be in [0, 1]; got {self.congested_fraction}")
         if len(self.split) != 3 or min(self.split) < 0 or not math.isclose(sum(self.split), 1.0):
             problems.append(f"split must be 3 fractions summing to 1; got {self.split}")
+        from envs.traffic import PRESETS
+
+        object.__setattr__(self, "traffic", tuple(self.traffic))
+        unknown = [t for t in self.traffic if t not in PRESETS]
+        if not self.traffic or unknown:
+            problems.append(
+                f"traffic must name presets of envs.traffic ({sorted(PRESETS)}); got "
+                f"{list(self.traffic)}"
+            )
         if problems:
             raise ValueError("GenerationConfig: " + "; ".join(problems))
 
@@ -125,6 +137,12 @@ def _draw_traffic(config: GenerationConfig, seed: int) -> dict[str, Any]:
         "vehicles_density": float(rng.uniform(*density_range)),
         "lanes_count": int(rng.integers(config.lanes_count[0], config.lanes_count[1] + 1)),
         "speed_seed": int(rng.integers(2**31)),
+        # drawn last, and only from a mixture: a default-traffic dataset draws what it always did
+        "population": (
+            config.traffic[int(rng.integers(len(config.traffic)))]
+            if len(config.traffic) > 1
+            else config.traffic[0]
+        ),
     }
 
 
@@ -134,10 +152,13 @@ def rollout_highway(config: GenerationConfig, index: int) -> Rollout:
     import highway_env  # noqa: F401  (registers the ids)
 
     from envs.highway import VehicleIds, drive_ego_by_idm, vehicle_lane, vehicle_state
+    from envs.traffic import DriverPopulation
 
     seed = config.seed + index
     traffic = _draw_traffic(config, seed)
     env = gym.make(config.env_id)
+    if traffic["population"] != "default":  # every NPC's driver drawn at reset
+        env = DriverPopulation(env, traffic["population"])
     defaults = env.unwrapped.default_config()
     env_config: dict[str, Any] = {
         "simulation_frequency": config.simulation_frequency,  # [Hz]
@@ -264,16 +285,23 @@ def _manifest(config: GenerationConfig, directory: Path, count_windows, wall: fl
     splits: dict[str, Any] = {}
     for split in SPLITS:
         files = sorted((directory / "rollouts" / split).glob("*.npz"))
-        counts = {"rollouts": len(files), "congested_rollouts": 0}
+        counts: dict[str, Any] = {"rollouts": len(files), "congested_rollouts": 0}
+        populations: dict[str, int] = {}
         windows: dict[str, int] = {}
         for path in files:
             rollout = load_rollout(path)
-            counts["congested_rollouts"] += int(
-                rollout.source.get("traffic", {}).get("congested", False)
-            )
+            drawn = rollout.source.get("traffic", {})
+            counts["congested_rollouts"] += int(drawn.get("congested", False))
+            population = drawn.get("population", "default")
+            populations[population] = populations.get(population, 0) + 1
             for key, value in count_windows(rollout).items():
                 windows[key] = windows.get(key, 0) + value
-        splits[split] = {**counts, "windows": windows, "seeds": [int(p.stem) for p in files]}
+        splits[split] = {
+            **counts,
+            "populations": populations,
+            "windows": windows,
+            "seeds": [int(p.stem) for p in files],
+        }
     return {
         "format": "scalenet-sim/dataset",
         "format_version": 1,
