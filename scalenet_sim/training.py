@@ -33,7 +33,7 @@ import math
 import os
 import random
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -108,9 +108,14 @@ class TrainConfig:
     """``cpu`` or ``cuda`` (``cuda:<rank>`` under torchrun)."""
     init_from: str | tuple[str, ...] | None = None
     """Checkpoints whose matching weights start the run, applied in order (:func:`warm_start`)."""
+    truncate_history: float = 0.0
+    """Fraction of each vehicle's training histories cut to 1…T observed steps (uniform), as the
+    wrapper masks a vehicle that just appeared; 0 trains on full histories only."""
 
     def __post_init__(self) -> None:
         problems = []
+        if not 0.0 <= self.truncate_history <= 1.0:
+            problems.append(f"truncate_history must be in [0, 1]; got {self.truncate_history}")
         if self.model not in MODEL_TYPES:
             problems.append(f"model must be one of {sorted(MODEL_TYPES)}; got {self.model!r}")
         if len(self.epochs) != 2 or min(self.epochs) < 0 or sum(self.epochs) < 1:
@@ -249,11 +254,41 @@ def rmse_loss(predicted: torch.Tensor, batch: Batch) -> torch.Tensor:
     return torch.sqrt(squared_errors(predicted, batch).sum() / vehicles + 1e-12)
 
 
+def truncate_histories(
+    item: tuple[np.ndarray, np.ndarray, int, int],
+    fraction: float,
+    rng: np.random.Generator,
+    history: int = 8,
+) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """A window whose vehicles' histories are cut short, each with probability ``fraction``.
+
+    A cut vehicle keeps its last ``L`` history steps observed, ``L`` uniform in 1 … ``history``
+    (the steps before are masked, as the wrapper masks a vehicle that just appeared); the future
+    is untouched, so it stays a target. The ego is never cut (the scene's frame is its pose).
+    """
+    states, valid, ego, maneuver = item
+    if fraction <= 0.0:
+        return item
+    valid = valid.copy()
+    n = valid.shape[1]
+    cut = rng.random(n) < fraction
+    kept = rng.integers(1, history + 1, size=n)
+    for vehicle in np.flatnonzero(cut):
+        if vehicle != ego:
+            valid[: history - kept[vehicle], vehicle] = False
+    return states, valid, ego, maneuver
+
+
 def _batches(
-    dataset: WindowDataset, indices: Sequence[int], batch_size: int, radius: float
+    dataset: WindowDataset,
+    indices: Sequence[int],
+    batch_size: int,
+    radius: float,
+    transform: Callable[[tuple], tuple] | None = None,
 ) -> Iterator[Batch]:
     for start in range(0, len(indices), batch_size):
-        yield collate([dataset[int(i)] for i in indices[start : start + batch_size]], radius)
+        items = [dataset[int(i)] for i in indices[start : start + batch_size]]
+        yield collate([transform(i) for i in items] if transform else items, radius)
 
 
 @torch.no_grad()
@@ -544,7 +579,12 @@ def _start_out(
         )
     out.mkdir(parents=True, exist_ok=True)
     recorded = out / "train_config.json"
-    if resume and json.loads(recorded.read_text()) != config.to_dict():
+    # a field added since the run began counts as its default
+    if (
+        resume
+        and {**TrainConfig(data=config.data).to_dict(), **json.loads(recorded.read_text())}
+        != config.to_dict()
+    ):
         raise ValueError(f"{recorded} differs from the requested config; cannot resume")
     recorded.write_text(json.dumps(config.to_dict(), indent=2) + "\n")
     if sources:
@@ -602,8 +642,18 @@ def _train_epoch(
     losses: list[float] = []
     lr = float("nan")
     bar = _bar(n_batches, f"epoch {run.epoch + 1}/{sum(config.epochs)}", progress)
+    # its own generator: a run without truncation draws exactly what it always did
+    cut_rng = np.random.default_rng([config.seed, run.epoch, 1])
+
+    def transform(item: tuple) -> tuple:
+        return truncate_histories(item, config.truncate_history, cut_rng)
+
     for batch in _batches(
-        train_set, indices[: n_batches * config.batch_size], config.batch_size, config.radius
+        train_set,
+        indices[: n_batches * config.batch_size],
+        config.batch_size,
+        config.radius,
+        transform if config.truncate_history > 0 else None,
     ):
         lr = config.lr[run.phase] / (1.0 + config.decay * run.phase_step)
         for group in optimizer.param_groups:

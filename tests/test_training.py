@@ -320,3 +320,44 @@ def test_a_run_that_failed_before_its_first_checkpoint_can_be_rerun(
     with pytest.raises(FileExistsError, match="is a file"):
         train(config, afile, progress=False)
     assert afile.read_text() == "mine"
+
+
+def test_truncated_histories_mask_the_first_steps_and_keep_the_targets() -> None:
+    from scalenet_sim.training import truncate_histories
+
+    states = np.zeros((16, 6, 5))
+    valid = np.ones((16, 6), bool)
+    item = (states, valid, 2, 0)
+    assert truncate_histories(item, 0.0, np.random.default_rng(0)) is item
+    _, cut, ego, _ = truncate_histories(item, 1.0, np.random.default_rng(0))
+    assert valid.all()  # the window itself is not changed
+    assert cut[:, ego].all()  # never the ego
+    observed = cut[:8].sum(0)
+    others = [n for n in range(6) if n != ego]
+    assert all(1 <= observed[n] <= 8 for n in others) and observed[others].min() < 8
+    for n in others:  # a contiguous run that ends at the last history step
+        assert cut[8 - observed[n] : 8, n].all() and not cut[: 8 - observed[n], n].any()
+    assert cut[8:].all()  # the future stays observed: every vehicle is still a target
+    rng = np.random.default_rng(1)
+    kept = [truncate_histories(item, 0.5, rng)[1][:8].all(0) for _ in range(200)]
+    share_cut = 1.0 - np.mean([k[others].mean() for k in kept])
+    assert 0.3 < share_cut < 0.6  # about half are cut (≈ 7/16 end up shorter than 8 steps)
+
+
+def test_training_with_truncated_histories_runs_and_is_recorded(dataset_dir, tmp_path) -> None:
+    common = dict(
+        data=str(dataset_dir),
+        model="vlstm",
+        batch_size=16,
+        balance="none",
+        epoch_windows=32,
+        epochs=(1, 0),
+        model_config={"encoder_hidden": 8, "decoder_hidden": 8},
+    )
+    full = train(TrainConfig(**common), tmp_path / "full", progress=False)
+    cut = train(TrainConfig(**common, truncate_history=0.5), tmp_path / "cut", progress=False)
+    assert full["best_val_rmse"] != cut["best_val_rmse"]  # the training inputs differ
+    recorded = json.loads((tmp_path / "cut" / "train_config.json").read_text())
+    assert recorded["truncate_history"] == 0.5
+    with pytest.raises(ValueError, match=r"truncate_history must be in \[0, 1\]"):
+        TrainConfig(**common, truncate_history=1.5)
