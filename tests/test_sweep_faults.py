@@ -202,6 +202,9 @@ def test_ray_tasks_that_die_or_hang_become_failed_rows(
     # Ray's workers find this module through the environment of the Ray instance started here
     path = [str(ROOT / "tests"), str(ROOT), os.environ.get("PYTHONPATH", "")]
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join(p for p in path if p))
+    import scalenet_sim.evaluation.runner as runner
+
+    monkeypatch.setattr(runner, "RAY_STARTUP_S", 30.0)  # the hang is cut after 15 + 30 s
     config = SweepConfig(
         envs=ENV,
         agents=("idle", "test_sweep_faults:OsExitAgent", "test_sweep_faults:HangAgent"),
@@ -213,6 +216,12 @@ def test_ray_tasks_that_die_or_hang_become_failed_rows(
     assert len(results.episodes) == 3 and results.failed == 2
     assert "Ray task failed" in errors["test_sweep_faults:OsExitAgent"]
     assert "timed out" in errors["test_sweep_faults:HangAgent"]
+    # --retry-failed on Ray: the two failed episodes run again (the faults are off now)
+    monkeypatch.setenv("SWEEP_FAULTS_OFF", "1")
+    again = run_sweep(
+        config, out=tmp_path / "ray", workers=2, backend="ray", progress=False, retry_failed=True
+    )
+    assert again.ran == 2 and again.failed == 0 and len(again.episodes) == 3
 
 
 # ---------------------------------------------------------------------- damaged rows

@@ -234,16 +234,26 @@ def _init_worker() -> None:
     import scalenet_sim  # noqa: F401  (registers the envs)
 
 
+#: [s] added to a Ray task's ``timeout_s``: its clock starts at submission, before its worker runs.
+RAY_STARTUP_S = 60.0
+
+
+def _ray_limit(task: EpisodeTask) -> float:
+    return float(task.timeout_s or 0.0) + RAY_STARTUP_S
+
+
 def _run_ray(
     tasks: list[EpisodeTask],
     workers: int,
     address: str | None,
     handle: Callable[[EpisodeOutcome], None],
 ) -> None:
-    """Every task as a Ray task, at most ``workers`` in flight (a task's clock starts when it runs).
+    """Every task as a Ray task, at most ``workers`` in flight.
 
-    A task that fails, dies or runs past its ``timeout_s`` (then cancelled with ``force=True``,
-    which kills its worker) becomes a failed outcome.
+    A task that fails, dies or runs past its limit (then cancelled with ``force=True``, which
+    kills its worker) becomes a failed outcome. Ray does not say when a task starts running, so
+    its clock starts when it is submitted and the limit is ``timeout_s`` plus
+    :data:`RAY_STARTUP_S` for a worker to start (spawning and importing torch and highway-env).
     """
     try:
         import ray
@@ -265,7 +275,7 @@ def _run_ray(
             while queue and len(running) < workers:
                 task = queue.pop()
                 running[remote.remote(task)] = (task, time.monotonic())
-            deadlines = [s + t.timeout_s for t, s in running.values() if t.timeout_s]
+            deadlines = [s + _ray_limit(t) for t, s in running.values() if t.timeout_s]
             wait_s = max(0.0, min(deadlines) - time.monotonic()) if deadlines else None
             done, _ = ray.wait(list(running), num_returns=1, timeout=wait_s)
             for ref in done:
@@ -279,14 +289,16 @@ def _run_ray(
                 handle(outcome)
             now = time.monotonic()
             for ref, (task, started) in list(running.items()):
-                if task.timeout_s and now - started >= task.timeout_s:
+                if task.timeout_s and now - started >= _ray_limit(task):
                     ray.cancel(ref, force=True)
                     del running[ref]
                     handle(
                         failed_outcome(
                             task,
-                            f"the episode timed out: it ran {now - started:.0f} s, over its "
-                            f"timeout_s of {task.timeout_s:g} s; its Ray task was cancelled",
+                            f"the episode timed out: {now - started:.0f} s after it was "
+                            f"submitted, over its timeout_s of {task.timeout_s:g} s + "
+                            f"{RAY_STARTUP_S:g} s for a Ray worker to start; its Ray task was "
+                            "cancelled",
                             now - started,
                         )
                     )
