@@ -39,7 +39,8 @@ def test_cli_errors_name_the_flag_and_never_touch_a_file(tmp_path, capsys) -> No
     assert main(["demo", "--vehicles", "0"]) == 2
     assert "vehicles (highway-env vehicles_count) must be >= 1" in capsys.readouterr().err
     assert main(["sweep", "no-such-sweep", "--out", str(tmp_path / "n")]) == 2
-    assert "name of a shipped sweep (quick" in capsys.readouterr().err
+    error = capsys.readouterr().err
+    assert "name of a shipped sweep (" in error and "quick" in error.split("shipped sweep")[1]
 
 
 @pytest.mark.slow

@@ -142,7 +142,7 @@ def test_shipped_sweeps_load_and_name_registered_agents() -> None:
         assert config.tasks()
     quick = SweepConfig.from_toml(sweep_path("quick"))
     assert sweep_path("quick.toml") == shipped["quick"]
-    with pytest.raises(FileNotFoundError, match=r"shipped sweep \(quick"):
+    with pytest.raises(FileNotFoundError, match=r"shipped sweep \(.*\bquick\b"):
         sweep_path("no-such-sweep")
     check_agents(quick.agents)
     assert quick.densities and "highway-v0" in quick.envs
