@@ -145,7 +145,7 @@ def test_every_parameter_gets_a_finite_gradient(model_type, rng) -> None:
 
 
 @pytest.mark.parametrize("model_type", MODELS)
-def test_flop_count_matches_torch_counter_outside_the_lstms(model_type, rng) -> None:
+def test_flop_count_matches_torch_counter(model_type, rng) -> None:
     n = 12
     states, valid = highway_scene(rng, n, spread=30.0)
     scene = _tensors([(states, valid)], radius=1e9)
@@ -153,19 +153,13 @@ def test_flop_count_matches_torch_counter_outside_the_lstms(model_type, rng) -> 
     with FlopCounterMode(display=False) as counter, torch.no_grad():
         model(scene)
     flops = model.flops(n)
-    # torch's counter does not see inside aten::lstm; everything else must agree exactly.
-    outside = sum(v for k, v in flops.items() if k not in ("encoder", "decoder"))
-    assert counter.get_total_flops() == outside
+    # Under inference the LSTMs run as cell loops of plain products: every FLOP is visible.
+    assert counter.get_total_flops() == sum(flops.values())
     lstm = model.encoder
-    assert (
-        flops["encoder"]
-        == 2
-        * 4
-        * lstm.hidden_size
-        * (lstm.input_size + lstm.hidden_size)
-        * (n if model_type == "cslstm" else n - 1)
-        * 8
-    )
+    sequences = n if model_type == "cslstm" else n - 1
+    # Input projection at all 8 steps, recursion from the zero state at steps 2..8.
+    h, i = lstm.hidden_size, lstm.input_size
+    assert flops["encoder"] == 2 * 4 * h * (i * 8 + h * 7) * sequences
 
 
 def test_cslstm_social_tensor_places_neighbours_in_their_cells() -> None:
@@ -287,3 +281,114 @@ def test_eq6_eq8_with_numbers_worked_by_hand() -> None:
     torch.testing.assert_close(
         out[:, 0], torch.tanh(torch.tensor([20 / 3, 5.0], dtype=torch.float64))
     )
+
+
+# ---------------------------------------------------------------- the inference fast path
+# The implementation before the fast path (nn.LSTM with packing, the decoder fed its repeated
+# input, eq. 6 in the stacked Gram layout, eq. 7 normalised before the product), kept here as
+# the reference that the shipped checkpoints were trained and measured with.
+
+
+def _reference_attention(edges_norm, w_atts):
+    n, lead, layers = edges_norm.shape[-2], edges_norm.shape[:-3], len(w_atts)
+    p = edges_norm.transpose(-3, -2).reshape(*lead, n, n * 4)
+    grams = torch.cat([w @ w.transpose(0, 1) for w in w_atts], dim=1)
+    rows = (p.reshape(-1, 4) @ grams).view(*lead, n, n, layers, 4)
+    rows = rows.movedim(-2, -4).reshape(*lead, layers * n, n * 4)
+    return (rows @ p.transpose(-1, -2)).view(*lead, layers, n, n).movedim(-3, 0)
+
+
+def _reference_interaction(model: ScaleNet, scene) -> torch.Tensor:
+    from scalenet_sim.graph import normalize_edges
+    from scalenet_sim.models.common import scale_states
+    from scalenet_sim.models.egcn import normalize_attention
+
+    b, t, n, _ = scene.nodes.shape
+    valid = scene.valid.reshape(b * t, n)
+    edges = normalize_edges(scene.edges.reshape(b * t, n, n, 4), valid)
+    hidden = scale_states(scene.nodes.reshape(b * t, n, 5), model.config)
+    attention = _reference_attention(edges, [layer.w_att for layer in model.egcn])
+    channel_sum = edges.sum(dim=-1)
+    for layer, logits in zip(model.egcn, attention, strict=True):
+        adjacency = normalize_attention(logits, valid, layer.guard) * channel_sum
+        hidden = torch.tanh(adjacency @ (hidden @ layer.w_gcn)) * valid[..., None]
+    normed = torch.zeros_like(hidden)
+    normed[valid] = model.norm(hidden[valid])
+    return normed.reshape(b, t, n, -1)
+
+
+def _reference_forward(model: ScaleNet, scene) -> torch.Tensor:
+    from torch.nn.utils.rnn import pack_padded_sequence
+
+    from scalenet_sim.models.common import constant_velocity, gather_histories, scale_states
+
+    config = model.config
+    hist = gather_histories(scene, scene.target)
+    features = _reference_interaction(model, scene)[hist.batch, :, hist.vehicle]
+    steps_t = features.shape[1]
+    in_run = torch.arange(steps_t)[None, :] >= (steps_t - hist.lengths)[:, None]
+    inputs = torch.cat((scale_states(hist.own, config), features * in_run[..., None]), dim=-1)
+    if bool((hist.lengths == steps_t).all()):
+        _, (h, c) = model.encoder(inputs)
+    else:
+        offset = (steps_t - hist.lengths)[:, None] + torch.arange(steps_t)[None, :]
+        index = offset.clamp(max=steps_t - 1)[..., None].expand(-1, -1, inputs.shape[-1])
+        aligned = torch.gather(inputs, 1, index)
+        packed = pack_padded_sequence(aligned, hist.lengths, batch_first=True, enforce_sorted=False)
+        _, (h, c) = model.encoder(packed)
+    dec_in = h[0][:, None, :].expand(-1, config.future_steps, -1)
+    out, _ = model.decoder(dec_in, (h, c))
+    raw = model.mlp(model.decoder_activation(out)) / config.position_scale
+    positions = constant_velocity(hist.last, config.future_steps, config.dt) + raw
+    future = scene.states_last.new_zeros(*scene.target.shape, config.future_steps, 2)
+    future[hist.batch, hist.vehicle] = positions
+    return future
+
+
+def _mixed_batch(rng):
+    """Three scenes: full histories; vehicles that appeared 1 s and 2.5 s ago; an ego alone."""
+    full = highway_scene(rng, 7)
+    partial = highway_scene(rng, 5)
+    partial[1][:5, 2] = False
+    partial[1][:2, 4] = False
+    return _tensors([full, partial, highway_scene(rng, 1)], radius=1e9)
+
+
+def test_shipped_scalenet_matches_the_reference_implementation(rng) -> None:
+    from scalenet_sim.predictors import load_predictor
+
+    model = load_predictor("scalenet").model
+    for scene in (_mixed_batch(rng), _tensors([highway_scene(rng, 30, spread=45.0)])):
+        with torch.no_grad():
+            expected = _reference_forward(model, scene)
+        with torch.inference_mode():
+            got = model(scene)
+        torch.testing.assert_close(got, expected, rtol=0, atol=2e-5)  # metres
+        with torch.inference_mode():
+            torch.testing.assert_close(
+                model.interaction(scene), _reference_interaction(model, scene), rtol=0, atol=1e-5
+            )
+
+
+@pytest.mark.parametrize("model_type", MODELS)
+def test_inference_cell_loop_equals_the_training_lstm_path(model_type, rng) -> None:
+    # Autograd on: nn.LSTM (packed for short histories); off: the cell loop of run_encoder /
+    # run_decoder with the decoder's input projected once.
+    model = build_model(model_type).eval()
+    scene = _mixed_batch(rng)
+    with torch.enable_grad():
+        expected = model(scene).detach()
+    with torch.inference_mode():
+        got = model(scene)
+    torch.testing.assert_close(got, expected, rtol=0, atol=2e-5)
+
+
+def test_cell_loop_of_a_decoder_from_zeros_and_without_input(rng) -> None:
+    config = VLSTMConfig(decoder_hidden=64, decoder_input="none")
+    model = VLSTM(config).eval()
+    scene = _mixed_batch(rng)
+    with torch.enable_grad():
+        expected = model(scene).detach()
+    with torch.no_grad():
+        got = model(scene)
+    torch.testing.assert_close(got, expected, rtol=0, atol=2e-5)

@@ -43,6 +43,7 @@ __all__ = [
     "gather_histories",
     "lstm_flops",
     "make_mlp",
+    "run_decoder",
     "run_encoder",
 ]
 
@@ -273,10 +274,77 @@ def scale_states(states: torch.Tensor, config: TrajectoryConfig) -> torch.Tensor
     return states * scale
 
 
+def _loop_ready(lstm: nn.Module) -> bool:
+    """Whether :func:`run_encoder` / :func:`run_decoder` may run ``lstm`` as a cell loop.
+
+    Inference only (no autograd: training keeps ``nn.LSTM``'s fused kernels and their backward),
+    and only a plain single-layer unidirectional ``nn.LSTM`` (not a quantised one).
+    """
+    return (
+        not torch.is_grad_enabled()
+        and type(lstm) is nn.LSTM
+        and lstm.num_layers == 1
+        and not lstm.bidirectional
+        and lstm.proj_size == 0
+        and lstm.bias
+    )
+
+
+def _cell_loop(
+    lstm: nn.LSTM,
+    projected: torch.Tensor,
+    state: tuple[torch.Tensor, torch.Tensor] | None,
+    active: torch.Tensor | None = None,
+    keep_outputs: bool = False,
+) -> tuple[torch.Tensor, torch.Tensor, list[torch.Tensor]]:
+    """Run the LSTM recursion on input projections that are already computed.
+
+    Args:
+        lstm: supplies ``weight_hh_l0`` (gate order i, f, g, o, as ``nn.LSTM``).
+        projected: ``[S, M, 4H]`` ``x_t W_ihᵀ + b_ih + b_hh`` per step, or ``[1, M, 4H]`` for an
+            input that is the same at every step (then broadcast over ``S`` steps, see ``steps``).
+        state: ``(h0, c0)``, each ``[M, H]``; None: zeros (the first step then needs no
+            ``h W_hhᵀ`` product).
+        active: ``[S, M]`` bool; a row that is not active at a step keeps its state (right-aligned
+            sequences of different lengths: a row is inactive before its start, so it starts from
+            the zero state exactly as a packed sequence of its own length would).
+        keep_outputs: also return ``h`` after every step.
+    """
+    w_hh = lstm.weight_hh_l0.t()
+    hidden = w_hh.shape[0]
+    steps = projected.shape[0]
+    h, c = state if state is not None else (None, None)
+    outputs: list[torch.Tensor] = []
+    for t in range(steps):
+        x = projected[t]
+        gates = x if h is None else torch.addmm(x, h, w_hh)
+        sig = torch.sigmoid(gates)
+        i, f, o = sig[:, :hidden], sig[:, hidden : 2 * hidden], sig[:, 3 * hidden :]
+        g = torch.tanh(gates[:, 2 * hidden : 3 * hidden])
+        c_new = i * g if c is None else torch.addcmul(f * c, i, g)
+        h_new = o * torch.tanh(c_new)
+        if active is not None and h is not None:
+            keep = active[t][:, None]
+            h_new, c_new = torch.where(keep, h_new, h), torch.where(keep, c_new, c)
+        elif active is not None:  # zero state before the start
+            keep = active[t][:, None]
+            h_new, c_new = h_new * keep, c_new * keep
+        h, c = h_new, c_new
+        if keep_outputs:
+            outputs.append(h)
+    assert h is not None and c is not None
+    return h, c, outputs
+
+
 def run_encoder(
     lstm: nn.LSTM, inputs: torch.Tensor, lengths: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Run an LSTM over right-aligned histories of varying length.
+
+    Under inference (autograd off) a plain ``nn.LSTM`` runs as a cell loop: the input projection
+    of every step in one product, then the recursion; a history shorter than T starts from the
+    zero state at its first step (the same numbers as packing it, without the packing). With
+    autograd on (training) ``nn.LSTM`` itself runs, packed when some history is shorter.
 
     Args:
         lstm: a single-layer ``batch_first`` LSTM.
@@ -287,7 +355,19 @@ def run_encoder(
         ``(h, c)``, each ``[M, H]``: the state after each sequence's last step.
     """
     n_steps = inputs.shape[1]
-    if bool((lengths == n_steps).all()):
+    full = bool((lengths == n_steps).all())
+    if _loop_ready(lstm):
+        bias = lstm.bias_ih_l0 + lstm.bias_hh_l0
+        by_step = inputs.transpose(0, 1).reshape(-1, inputs.shape[-1])  # [T·M, F]
+        projected = torch.addmm(bias, by_step, lstm.weight_ih_l0.t())
+        projected = projected.view(n_steps, inputs.shape[0], -1)
+        active = None
+        if not full:
+            steps = torch.arange(n_steps, device=inputs.device)[:, None]
+            active = steps >= (n_steps - lengths)[None, :]  # [T, M]
+        h, c, _ = _cell_loop(lstm, projected, None, active)
+        return h, c
+    if full:
         _, (h, c) = lstm(inputs)
         return h[0], c[0]
     # Left-align, then pack so that every sequence runs over exactly its own steps.
@@ -297,6 +377,42 @@ def run_encoder(
     packed = pack_padded_sequence(aligned, lengths.cpu(), batch_first=True, enforce_sorted=False)
     _, (h, c) = lstm(packed)
     return h[0], c[0]
+
+
+def run_decoder(
+    lstm: nn.LSTM,
+    step_input: torch.Tensor,
+    steps: int,
+    state: tuple[torch.Tensor, torch.Tensor] | None = None,
+) -> torch.Tensor:
+    """Run an LSTM for ``steps`` steps fed the same input at every step.
+
+    Under inference a plain ``nn.LSTM`` runs as a cell loop whose input projection
+    ``x W_ihᵀ + b`` is computed once, not once per step (the numbers of feeding the repeated
+    input to ``nn.LSTM``, which is what runs with autograd on).
+
+    Args:
+        lstm: a single-layer ``batch_first`` LSTM.
+        step_input: ``[M, I]`` the input of every step.
+        steps: the number of steps S.
+        state: ``(h0, c0)``, each ``[M, H]``, or None for zeros.
+
+    Returns:
+        ``[M, S, H]`` the hidden state after every step.
+    """
+    if _loop_ready(lstm):
+        bias = lstm.bias_ih_l0 + lstm.bias_hh_l0
+        projected = torch.addmm(bias, step_input, lstm.weight_ih_l0.t())
+        _, _, outputs = _cell_loop(
+            lstm, projected[None].expand(steps, -1, -1), state, keep_outputs=True
+        )
+        return torch.stack(outputs, dim=1)
+    repeated = step_input[:, None, :].expand(-1, steps, -1)
+    if state is None:
+        out, _ = lstm(repeated)
+    else:
+        out, _ = lstm(repeated, (state[0][None], state[1][None]))
+    return out
 
 
 _ACTIVATIONS: dict[str, type[nn.Module]] = {"relu": nn.ReLU, "tanh": nn.Tanh, "none": nn.Identity}
@@ -322,9 +438,25 @@ def mlp_flops(sizes: tuple[int, ...], rows: int) -> int:
     return sum(2 * rows * a * b for a, b in itertools.pairwise(sizes))
 
 
-def lstm_flops(input_size: int, hidden: int, sequences: int, steps: int) -> int:
-    """Matrix-product FLOPs of a single-layer LSTM: ``2 · 4H · (I + H)`` per sequence-step."""
-    return 2 * 4 * hidden * (input_size + hidden) * sequences * steps
+def lstm_flops(
+    input_size: int,
+    hidden: int,
+    sequences: int,
+    steps: int,
+    *,
+    constant_input: bool = False,
+    initial_state: bool = False,
+) -> int:
+    """Matrix-product FLOPs of a single-layer LSTM as run under inference.
+
+    As :func:`run_encoder` and :func:`run_decoder` run it:
+    ``2 · 4H · I`` per sequence for the input projection — at every step, or once with
+    ``constant_input`` (the decoder) — and ``2 · 4H · H`` per sequence-step for the recursion,
+    except the first step when it starts from the zero state (no ``initial_state``).
+    """
+    projections = 1 if constant_input else steps
+    recurrent = steps if initial_state else max(steps - 1, 0)
+    return 2 * 4 * hidden * (input_size * projections + hidden * recurrent) * sequences
 
 
 def constant_velocity(last: torch.Tensor, steps: int, dt: float) -> torch.Tensor:

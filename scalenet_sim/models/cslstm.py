@@ -29,6 +29,7 @@ from scalenet_sim.models.common import (
     lstm_flops,
     require_field,
     require_int_range,
+    run_decoder,
     run_encoder,
     scale_states,
 )
@@ -168,8 +169,7 @@ class CSLSTM(TrajectoryModel):
         social = self.pool(self.act(self.conv2(self.act(self.conv1(social)))))
         context = torch.cat((self.act(self.dyn(own)), social.flatten(1)), dim=-1)
         steps = self.config.future_steps
-        out, _ = self.decoder(context[:, None, :].expand(-1, steps, -1))
-        return self.out(out)
+        return self.out(run_decoder(self.decoder, context, steps))
 
     def flops(self, n_vehicles: int) -> dict[str, int]:
         """Matrix-product and convolution FLOPs of one scene, by component."""
@@ -190,7 +190,11 @@ class CSLSTM(TrajectoryModel):
                 + h2 * w2 * c2 * c1 * 3
             ),
             "decoder": lstm_flops(
-                self.decoder.input_size, config.decoder_hidden, targets, config.future_steps
+                self.decoder.input_size,
+                config.decoder_hidden,
+                targets,
+                config.future_steps,
+                constant_input=True,
             ),
             "mlp": 2 * targets * config.future_steps * config.decoder_hidden * 2,
         }

@@ -8,19 +8,53 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-__all__ = ["EGCN", "edge_attention", "normalize_attention", "stacked_edge_attention"]
+__all__ = [
+    "EGCN",
+    "attention_from_rows",
+    "edge_attention",
+    "normalize_attention",
+    "receiver_rows",
+    "stacked_edge_attention",
+]
+
+
+def receiver_rows(edges_norm: torch.Tensor) -> torch.Tensor:
+    """``P[..., i, l, k] = Ê[..., l, i, k]`` as a contiguous ``[..., N, N, 4]`` tensor.
+
+    Row i of P (viewed as ``N × 4N``) collects vehicle i's entries in every row l of Ê: the
+    operand of eq. 6's product. One copy, shared by every layer (they share Ê).
+    """
+    return edges_norm.transpose(-3, -2).contiguous()
+
+
+def attention_from_rows(rows: torch.Tensor, w_att: torch.Tensor) -> torch.Tensor:
+    """Eq. 6 from :func:`receiver_rows` ``P`` (``[..., N, N, 4]``): ``[..., N, N]`` logits A.
+
+    - for ``f = f_att ≤ 4``: ``Q = P (I ⊗ W_att)`` (``[..., N, N·f]``) and ``A = Q Qᵀ``
+      (``2·N²·4f + 2·N³·f`` FLOPs);
+    - for ``f > 4`` through the 4×4 Gram matrix ``G = W Wᵀ``: ``A = (P (I ⊗ G)) Pᵀ``
+      (``2·N²·16 + 8·N³``), exact because ``Ê_l W Wᵀ Ê_lᵀ = Ê_l G Ê_lᵀ``.
+
+    Both products run on contiguous operands (``Pᵀ`` and ``Qᵀ`` as transposed views, which the
+    GEMM reads in place), so the layer's cost is the products themselves.
+    """
+    n = rows.shape[-3]
+    lead = rows.shape[:-3]
+    if w_att.shape[1] <= 4:
+        q = torch.matmul(rows, w_att).reshape(*lead, n, n * w_att.shape[1])
+        return q @ q.transpose(-1, -2)
+    gram = w_att @ w_att.transpose(0, 1)
+    pg = torch.matmul(rows, gram).reshape(*lead, n, n * 4)
+    return pg @ rows.reshape(*lead, n, n * 4).transpose(-1, -2)
 
 
 def edge_attention(edges_norm: torch.Tensor, w_att: torch.Tensor) -> torch.Tensor:
     """Eq. 6: ``A = Σ_l Ê_l W_att W_attᵀ Ê_lᵀ`` with ``Ê_l = Ê[l, :, :]`` (an N×4 matrix).
 
-    Written as a single matrix product instead of a loop over l. With ``f = W_att.shape[1]``:
-
-    - for ``f ≤ 4``: ``Q[i, (l, a)] = Σ_k Ê[l, i, k] W[k, a]`` stacks every ``Ê_l W`` side by side
-      into an ``N × N·f`` matrix and ``A = Q Qᵀ`` (``2·N³·f`` FLOPs);
-    - for ``f > 4`` the same sum is taken through the 4×4 Gram matrix ``G = W Wᵀ``:
-      ``P[i, (l, k)] = Ê[l, i, k]``, ``A = (P (I ⊗ G)) Pᵀ`` (``8·N³`` FLOPs), which is exact
-      because ``Ê_l W Wᵀ Ê_lᵀ = Ê_l G Ê_lᵀ``.
+    Written as a single matrix product instead of a loop over l (:func:`attention_from_rows`):
+    ``Q[i, (l, a)] = Σ_k Ê[l, i, k] W[k, a]`` stacks every ``Ê_l W`` side by side into an
+    ``N × N·f`` matrix and ``A = Q Qᵀ``; for ``f > 4`` the same sum is taken through the 4×4 Gram
+    matrix ``W Wᵀ``.
 
     Args:
         edges_norm: ``[..., N, N, 4]`` normalised edge features Ê.
@@ -29,26 +63,15 @@ def edge_attention(edges_norm: torch.Tensor, w_att: torch.Tensor) -> torch.Tenso
     Returns:
         ``[..., N, N]`` the (symmetric) attention logits A.
     """
-    n = edges_norm.shape[-2]
-    # [..., l, i, k] -> [..., i, l, k]: row i of P/Q collects vehicle i's edges into every l.
-    by_i = edges_norm.transpose(-3, -2)
-    if w_att.shape[1] <= 4:
-        q = (by_i @ w_att).reshape(*by_i.shape[:-2], n * w_att.shape[1])
-        return q @ q.transpose(-1, -2)
-    gram = w_att @ w_att.transpose(0, 1)
-    p = by_i.reshape(*by_i.shape[:-2], n * 4)
-    pg = (by_i @ gram).reshape(*by_i.shape[:-2], n * 4)
-    return pg @ p.transpose(-1, -2)
+    return attention_from_rows(receiver_rows(edges_norm), w_att)
 
 
 def stacked_edge_attention(
     edges_norm: torch.Tensor, w_atts: Sequence[torch.Tensor]
 ) -> torch.Tensor:
-    """Eq. 6 for several layers at once (they share Ê), in one matrix product.
+    """Eq. 6 for several layers at once (they share Ê).
 
-    Every layer uses the Gram form of :func:`edge_attention`: the rows ``P (I ⊗ G_l)`` of all
-    layers are stacked into one ``L·N × 4N`` matrix and multiplied by ``Pᵀ`` once — ``8·N³``
-    FLOPs per layer, whatever its f_att.
+    :func:`receiver_rows` once, then each layer's products (:func:`attention_from_rows`).
 
     Args:
         edges_norm: ``[..., N, N, 4]`` Ê.
@@ -57,16 +80,16 @@ def stacked_edge_attention(
     Returns:
         ``[L, ..., N, N]`` the attention logits A of each layer.
     """
-    n = edges_norm.shape[-2]
-    lead = edges_norm.shape[:-3]
-    layers = len(w_atts)
-    p = edges_norm.transpose(-3, -2).reshape(*lead, n, n * 4)  # P[i, (l, k)] = Ê[l, i, k]
-    grams = torch.cat([w @ w.transpose(0, 1) for w in w_atts], dim=1)  # [4, 4L]
-    # P (I ⊗ G_l) for every layer in one product, then rows of all layers stacked: [..., L·N, 4N].
-    rows = (p.reshape(-1, 4) @ grams).view(*lead, n, n, layers, 4)
-    rows = rows.movedim(-2, -4).reshape(*lead, layers * n, n * 4)
-    attention = rows @ p.transpose(-1, -2)  # [..., L·N, N]
-    return attention.view(*lead, layers, n, n).movedim(-3, 0)
+    rows = receiver_rows(edges_norm)
+    return torch.stack([attention_from_rows(rows, w) for w in w_atts])
+
+
+def _denominator(attention: torch.Tensor, guard: float, eps: float) -> torch.Tensor:
+    """Eq. 7's guarded row sums ``[..., N, 1]`` (see :func:`normalize_attention`)."""
+    row = attention.sum(dim=-1, keepdim=True)
+    floor = guard * attention.abs().sum(dim=-1, keepdim=True) + eps
+    sign = torch.where(row < 0, -1.0, 1.0).to(attention.dtype)
+    return torch.where(row.abs() >= floor, row, sign * floor)
 
 
 def normalize_attention(
@@ -85,10 +108,7 @@ def normalize_attention(
         guard: relative floor of the denominator (0 disables it; ``eps`` still applies).
         eps: absolute floor of the denominator.
     """
-    row = attention.sum(dim=-1, keepdim=True)
-    floor = guard * attention.abs().sum(dim=-1, keepdim=True) + eps
-    sign = torch.where(row < 0, -1.0, 1.0).to(attention.dtype)
-    denominator = torch.where(row.abs() >= floor, row, sign * floor)
+    denominator = _denominator(attention, guard, eps)
     return torch.where(valid[..., :, None], attention / denominator, 0.0)
 
 
@@ -156,7 +176,7 @@ class EGCN(nn.Module):
     def forward(
         self,
         hidden: torch.Tensor,
-        edges_norm: torch.Tensor,
+        edges_norm: torch.Tensor | None,
         valid: torch.Tensor,
         attention: torch.Tensor | None = None,
         channel_sum: torch.Tensor | None = None,
@@ -165,7 +185,8 @@ class EGCN(nn.Module):
 
         Args:
             hidden: ``[..., N, f_in]`` H^{l-1}.
-            edges_norm: ``[..., N, N, 4]`` Ê.
+            edges_norm: ``[..., N, N, 4]`` Ê (may be None when ``attention`` and
+                ``channel_sum`` are given).
             valid: ``[..., N]`` bool; invalid rows of the output are 0.
             attention: optionally this layer's precomputed eq. 6 logits ``[..., N, N]``.
             channel_sum: optionally the precomputed ``Ê.sum(-1)``.
@@ -173,13 +194,25 @@ class EGCN(nn.Module):
         Returns:
             ``[..., N, f_out]`` H^l.
         """
-        adjacency = self.adjacency(edges_norm, valid, attention, channel_sum)
+        if attention is None or channel_sum is None:
+            if edges_norm is None:
+                raise ValueError("EGCN.forward needs edges_norm unless attention and channel_sum")
+            if attention is None:
+                attention = edge_attention(edges_norm, self.w_att)
+            if channel_sum is None:
+                channel_sum = edges_norm.sum(dim=-1)
+        # Ã ⊙ ΣÊ = diag(1/d) (A ⊙ ΣÊ): the row scaling of eq. 7 is applied to the N × f_out
+        # product instead of the N × N adjacency (rows of invalid vehicles scaled by 0).
+        weighted = attention * channel_sum
+        scale = torch.where(
+            valid[..., :, None], 1.0 / _denominator(attention, self.guard, 1e-6), 0.0
+        )
         # Multiply in the cheaper order: the N×N product on the narrower side.
         if self.out_features <= self.in_features:
-            out = adjacency @ (hidden @ self.w_gcn)
+            out = weighted @ (hidden @ self.w_gcn)
         else:
-            out = (adjacency @ hidden) @ self.w_gcn
-        return torch.tanh(out) * valid[..., None]
+            out = (weighted @ hidden) @ self.w_gcn
+        return torch.tanh(out * scale) * valid[..., None]
 
     def propagation_flops(self, n: int) -> int:
         """FLOPs of eq. 8's products for one graph of ``n`` nodes (attention excluded)."""

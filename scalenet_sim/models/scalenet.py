@@ -8,7 +8,7 @@ from typing import Literal
 import torch
 from torch import nn
 
-from scalenet_sim.graph import EdgeNormalization, SceneTensors, normalize_edges
+from scalenet_sim.graph import EdgeNormalization, SceneTensors
 from scalenet_sim.models.common import (
     MAX_WIDTH,
     Activation,
@@ -22,10 +22,11 @@ from scalenet_sim.models.common import (
     require_field,
     require_int_range,
     require_sizes,
+    run_decoder,
     run_encoder,
     scale_states,
 )
-from scalenet_sim.models.egcn import EGCN, stacked_edge_attention
+from scalenet_sim.models.egcn import EGCN, attention_from_rows
 
 __all__ = ["VLSTM", "ScaleNet", "ScaleNetConfig", "VLSTMConfig"]
 
@@ -93,6 +94,29 @@ class ScaleNetConfig(VLSTMConfig):
         self._check_choice("edge_normalization")
 
 
+def _receiver_rows(
+    edges: torch.Tensor, valid: torch.Tensor, mode: EdgeNormalization
+) -> torch.Tensor:
+    """``P[g, i, l, k] = Ê[g, l, i, k]`` (``receiver_rows``), normalised and transposed in one pass.
+
+    ``Ê = E · (valid / row scale)`` is written straight into P's layout.
+
+    The same numbers as :func:`scalenet_sim.graph.normalize_edges` (a product by the reciprocal
+    of the row scale instead of a division: ≤ 1 ulp apart).
+    """
+    if mode == "none":
+        return edges.transpose(-3, -2).contiguous()
+    if mode == "row_sum":
+        scale = edges.sum(dim=-2, keepdim=True)
+    elif mode == "row_max":
+        scale = edges.amax(dim=-2, keepdim=True)
+    else:
+        raise ValueError(f"edge normalisation must be 'row_sum', 'row_max' or 'none'; got {mode!r}")
+    factor = torch.where(scale > 0, 1.0 / scale, 1.0) * valid[..., :, None, None]  # [G, N, 1, 4]
+    out = torch.empty_like(edges)
+    return torch.mul(edges.transpose(-3, -2), factor.transpose(-3, -2), out=out)
+
+
 class _Seq2Seq(TrajectoryModel):
     """The encoder-decoder shared by V-LSTM and SCALE-Net; subclasses add per-step features."""
 
@@ -120,14 +144,10 @@ class _Seq2Seq(TrajectoryModel):
             inputs = torch.cat((inputs, extra), dim=-1)
         h, c = run_encoder(self.encoder, inputs, histories.lengths)
         steps = config.future_steps
-        if config.decoder_input == "encoding":
-            dec_in = h[:, None, :].expand(-1, steps, -1)
-        else:
-            dec_in = h.new_zeros(len(h), steps, 1)
-        if config.decoder_hidden == config.encoder_hidden:
-            out, _ = self.decoder(dec_in, (h[None], c[None]))
-        else:
-            out, _ = self.decoder(dec_in)
+        # The decoder's input is the same at every step: run_decoder projects it once.
+        dec_in = h if config.decoder_input == "encoding" else h.new_zeros(len(h), 1)
+        state = (h, c) if config.decoder_hidden == config.encoder_hidden else None
+        out = run_decoder(self.decoder, dec_in, steps, state)
         return self.mlp(self.decoder_activation(out))
 
     def _seq2seq_flops(self, targets: int) -> dict[str, int]:
@@ -137,7 +157,12 @@ class _Seq2Seq(TrajectoryModel):
                 self.encoder.input_size, config.encoder_hidden, targets, config.history_steps
             ),
             "decoder": lstm_flops(
-                self.decoder.input_size, config.decoder_hidden, targets, config.future_steps
+                self.decoder.input_size,
+                config.decoder_hidden,
+                targets,
+                config.future_steps,
+                constant_input=True,
+                initial_state=config.decoder_hidden == config.encoder_hidden,
             ),
             "mlp": mlp_flops(self.mlp_sizes, targets * config.future_steps),
         }
@@ -186,19 +211,38 @@ class ScaleNet(_Seq2Seq):
         self.norm = nn.BatchNorm1d(config.gcn_features[-1]) if config.batch_norm else None
 
     def interaction(self, scene: SceneTensors) -> torch.Tensor:
-        """H^L of every vehicle at every history step, ``[B, T, N, f_gcn^L]`` (0 where invalid)."""
+        """H^L of every vehicle at every history step, ``[B, T, N, f_gcn^L]`` (0 where invalid).
+
+        Layout: Ê is built directly in the receiver layout ``P`` of eq. 6 (one pass over the
+        edges: normalisation and transposition together), every layer's attention is two
+        products on contiguous operands, and ``Σ_k Ê`` comes from P too — so the products
+        dominate the cost (``benchmarks/latency.py`` reports the GEMM fraction).
+        """
         b, t, n, _ = scene.nodes.shape
         valid = scene.valid.reshape(b * t, n)
-        edges = normalize_edges(
+        rows = _receiver_rows(
             scene.edges.reshape(b * t, n, n, 4), valid, self.config.edge_normalization
         )
         hidden = scale_states(scene.nodes.reshape(b * t, n, 5), self.config)
-        # Ê is shared by the layers: eq. 6 for all of them in one product, Σ_k Ê once.
-        attention = stacked_edge_attention(edges, [layer.w_att for layer in self.egcn])
-        channel_sum = edges.sum(dim=-1)
-        for layer, logits in zip(self.egcn, attention, strict=True):
-            hidden = layer(hidden, edges, valid, logits, channel_sum)
-        if self.norm is not None and (not self.training or int(valid.sum()) > 1):
+        # Σ_k Ê[i, j, k] = Σ_k P[j, i, k]: four strided adds beat a reduction over a size-4 axis.
+        channel_sum = (rows[..., 0] + rows[..., 1] + rows[..., 2] + rows[..., 3]).transpose(-1, -2)
+        for layer in self.egcn:
+            logits = attention_from_rows(rows, layer.w_att)
+            hidden = layer(hidden, None, valid, logits, channel_sum)
+        if self.norm is not None and not self.training:
+            # Eval: an affine map per channel, the same for every row; padded rows stay 0.
+            normed = nn.functional.batch_norm(
+                hidden.reshape(-1, hidden.shape[-1]),
+                self.norm.running_mean,
+                self.norm.running_var,
+                self.norm.weight,
+                self.norm.bias,
+                False,
+                0.0,
+                self.norm.eps,
+            )
+            hidden = torch.where(valid[..., None], normed.view_as(hidden), 0.0)
+        elif self.norm is not None and int(valid.sum()) > 1:
             normed = torch.zeros_like(hidden)
             normed[valid] = self.norm(hidden[valid])
             hidden = normed
@@ -213,12 +257,8 @@ class ScaleNet(_Seq2Seq):
 
     def flops(self, n_vehicles: int) -> dict[str, int]:
         """Matrix-product FLOPs of one scene, by component (EGCN, encoder, decoder, MLP)."""
-        n, steps = n_vehicles, self.config.history_steps
-        # Stacked Gram form of eq. 6 (see stacked_edge_attention), then eq. 8 per layer.
-        layers = len(self.egcn)
-        per_graph = 2 * n * n * 16 * layers
-        per_graph += sum(8 * n**3 + g.propagation_flops(n) for g in self.egcn)
-        grams = sum(2 * 16 * g.attention_filters for g in self.egcn)
-        counts = {"egcn": grams + steps * per_graph}
+        # Eq. 6 per layer from the shared receiver rows, then eq. 8 (EGCN.flops), on every step.
+        steps = self.config.history_steps
+        counts = {"egcn": sum(g.flops(n_vehicles, graphs=steps) for g in self.egcn)}
         counts.update(self._seq2seq_flops(max(n_vehicles - 1, 0)))
         return counts
