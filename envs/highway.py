@@ -56,6 +56,7 @@ __all__ = [
     "rollout_ego",
     "simulate_ahead",
     "simulate_env_ahead",
+    "skip_inner_observation",
     "vehicle_lane",
     "vehicle_state",
     "warm_up",
@@ -315,8 +316,21 @@ def warm_up(base: Any, seconds: float, on_stand_in: Callable[[Any], None] | None
     from highway_env.vehicle.behavior import IDMVehicle
 
     ego, road = base.vehicle, base.road
-    stand_in = IDMVehicle.create_from(ego)
-    stand_in.route = list(ego.route) if ego.route else ego.route
+    # Built field by field rather than by IDMVehicle.create_from, which needs a controlled ego:
+    # a plain kinematic ego (ContinuousAction) has no target lane, set-point or route.
+    route = getattr(ego, "route", None)
+    target_lane = getattr(ego, "target_lane_index", None)
+    target_speed = getattr(ego, "target_speed", None)
+    stand_in = IDMVehicle(
+        road,
+        ego.position,
+        heading=ego.heading,
+        speed=ego.speed,
+        target_lane_index=ego.lane_index if target_lane is None else target_lane,
+        target_speed=ego.speed if target_speed is None else target_speed,
+        route=list(route) if route else route,
+        timer=getattr(ego, "timer", None),
+    )
     if on_stand_in is not None:
         on_stand_in(stand_in)
     slot = next(i for i, v in enumerate(road.vehicles) if v is ego)
@@ -331,7 +345,8 @@ def warm_up(base: Any, seconds: float, on_stand_in: Callable[[Any], None] | None
     ego.position = np.array(stand_in.position, dtype=float)
     ego.heading, ego.speed = float(stand_in.heading), float(stand_in.speed)
     ego.lane_index, ego.lane = stand_in.lane_index, stand_in.lane
-    ego.target_lane_index = stand_in.target_lane_index
+    if hasattr(ego, "target_lane_index"):
+        ego.target_lane_index = stand_in.target_lane_index
     ego.crashed = stand_in.crashed
     if hasattr(ego, "speed_to_index"):  # MDPVehicle: cruise at the set-point nearest its speed
         ego.speed_index = ego.speed_to_index(ego.speed)
@@ -553,3 +568,176 @@ def restore_vehicle_constants() -> None:
     what its process ran before. The first call takes the snapshot.
     """
     _CONSTANTS.restore()
+
+
+def crashed_vehicle_ids(base: Any, vehicle_id: Callable[[Any], int]) -> set[int]:
+    """The ids of the vehicles on the road whose ``crashed`` flag is set now (the ego included).
+
+    Args:
+        base: the highway-env env (``env.unwrapped``).
+        vehicle_id: the stable id of a vehicle object (e.g. the wrapper's
+            ``history.vehicle_id``, the ids of ``info["slot_vehicle_ids"]``).
+    """
+    return {vehicle_id(v) for v in base.road.vehicles if getattr(v, "crashed", False)}
+
+
+# ---------------------------------------------------------------------- continuous control
+
+
+def continuous_action_ranges(env: Any) -> tuple[tuple[float, float], tuple[float, float]]:
+    """``(acceleration_range [m/s²], steering_range [rad])`` of the env's ``ContinuousAction``.
+
+    highway-env maps each action component from [-1, 1] linearly onto these ranges, and the
+    ego is then a plain kinematic vehicle (``Vehicle``: a bicycle model that holds the last
+    command) — what a planner that commands acceleration and steering needs.
+
+    Raises:
+        TypeError: the env's action type is another one, controls only one of the two, or is
+            ``dynamical`` (named, with the config that fixes it).
+    """
+    from highway_env.envs.common.action import ContinuousAction, DiscreteAction
+
+    action_type = getattr(env.unwrapped, "action_type", None)
+    fix = (
+        "(set config={'action': {'type': 'ContinuousAction', 'longitudinal': True, "
+        "'lateral': True, 'dynamical': False, 'acceleration_range': [...], "
+        "'steering_range': [...]}})"
+    )
+    if not isinstance(action_type, ContinuousAction) or isinstance(action_type, DiscreteAction):
+        raise TypeError(
+            "this agent drives through highway-env's ContinuousAction; this env's action type is "
+            f"{type(action_type).__name__} {fix}"
+        )
+    if not (action_type.longitudinal and action_type.lateral) or action_type.dynamical:
+        raise TypeError(
+            "this agent needs a ContinuousAction with both acceleration and steering and a "
+            f"kinematic ego; got longitudinal={action_type.longitudinal}, "
+            f"lateral={action_type.lateral}, dynamical={action_type.dynamical} {fix}"
+        )
+    acceleration = tuple(float(v) for v in action_type.acceleration_range)
+    steering = tuple(float(v) for v in action_type.steering_range)
+    return (acceleration[0], acceleration[1]), (steering[0], steering[1])
+
+
+def is_kinematic_vehicle(vehicle: Any) -> bool:
+    """Whether ``vehicle`` is a plain highway-env ``Vehicle`` (no controller of its own)."""
+    from highway_env.vehicle.kinematics import Vehicle
+
+    return type(vehicle) is Vehicle
+
+
+def vehicle_size(vehicle: Any) -> tuple[float, float]:
+    """``(length, width)`` [m] of a highway-env vehicle."""
+    return float(vehicle.LENGTH), float(vehicle.WIDTH)
+
+
+def side_lane_indexes(road: Any, lane_index: tuple) -> dict[str, tuple]:
+    """``keep`` / ``left`` / ``right`` → the lane indexes on ``lane_index``'s road segment.
+
+    highway-env numbers a segment's lanes from the left (``LANE_LEFT`` decrements the index);
+    ``left`` / ``right`` are present only where that lane exists.
+    """
+    _from, _to, lane_id = lane_index
+    lanes = lane_count(road, lane_index)
+    out = {"keep": (_from, _to, lane_id)}
+    if lane_id > 0:
+        out["left"] = (_from, _to, lane_id - 1)
+    if lane_id < lanes - 1:
+        out["right"] = (_from, _to, lane_id + 1)
+    return out
+
+
+def lane_on_segment(road: Any, lane_index: tuple, like: tuple) -> tuple:
+    """Lane number ``lane_index[2]`` on the road segment of ``like`` (clipped to its lanes).
+
+    A lane target set on one segment is carried to the segment the vehicle has driven onto.
+    """
+    if tuple(lane_index[:2]) == tuple(like[:2]):
+        return tuple(lane_index)
+    lanes = lane_count(road, like)
+    return (like[0], like[1], int(min(max(lane_index[2], 0), lanes - 1)))
+
+
+def lane_local(
+    road: Any, lane_index: tuple, points_world: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Lane coordinates of world points on the lane ``lane_index``.
+
+    Args:
+        road: the road.
+        lane_index: ``(from, to, i)``.
+        points_world: ``[N, 2]`` positions [m].
+
+    Returns:
+        ``(s[N], d[N], heading[N])``: distance along the lane [m], lateral offset from its centre
+        line [m] (positive in the sense of a positive heading: towards higher lane numbers on
+        highway-env's highways), and the lane's heading at ``s`` [rad].
+    """
+    from highway_env.road.lane import StraightLane
+
+    lane = road.network.get_lane(lane_index)
+    points = np.asarray(points_world, dtype=float).reshape(-1, 2)
+    if type(lane) is StraightLane:  # vectorised: the common case of highways
+        delta = points - lane.start
+        s = delta @ lane.direction
+        d = delta @ lane.direction_lateral
+        return s, d, np.full(len(points), float(lane.heading))
+    coords = np.array([lane.local_coordinates(p) for p in points], dtype=float).reshape(-1, 2)
+    headings = np.array([lane.heading_at(s) for s in coords[:, 0]], dtype=float)
+    return coords[:, 0], coords[:, 1], headings
+
+
+# ---------------------------------------------------------------------- inner observation
+
+
+class _SkippedObservation:
+    """Stands in for ``observation_type.observe``: returns one fixed, valid array."""
+
+    def __init__(self, value: Any) -> None:
+        self.value = value
+
+    def __call__(self) -> Any:
+        return self.value.copy()  # a new array per call, as Gymnasium asks
+
+
+def skip_inner_observation(base: Any) -> None:
+    """Stop the env computing its own observation (e.g. Kinematics) at every step.
+
+    For agents that read only the wrapper's graph and predictions: highway-env builds its
+    observation after every step (≈ 14 % of a highway-fast step); here ``observe`` returns one
+    zero array of the observation space instead. Call it after every ``reset`` (highway-env
+    rebuilds the observation type when it defines its spaces).
+
+    Args:
+        base: the highway-env env (``env.unwrapped``).
+    """
+    observation_type = base.observation_type
+    if isinstance(observation_type.__dict__.get("observe"), _SkippedObservation):
+        return
+    space = observation_type.space()
+    value = np.zeros(space.shape, dtype=space.dtype) if hasattr(space, "shape") else space.sample()
+    observation_type.observe = _SkippedObservation(value)
+
+
+def tolerate_continuous_actions(base: Any) -> None:
+    """Let highway-env's merge scenario take a continuous action.
+
+    highway-env's ``MergeEnv._rewards`` tests ``action in [0, 2]`` (the meta-action indexes of
+    ``LANE_LEFT`` and ``LANE_RIGHT``), which raises on an array action; ``reset`` computes its
+    ``info`` with a sampled action, so a ``ContinuousAction`` merge env cannot even be reset. For a
+    continuous action the lane-change reward term is scored as for a meta-action that does not
+    change lane; every other term does not read the action. A no-op for every other env and for
+    discrete actions.
+    """
+    from highway_env.envs.merge_env import MergeEnv
+
+    if not isinstance(base, MergeEnv) or "_rewards" in vars(base):
+        return
+    original = base._rewards
+
+    def rewards(action: Any) -> dict[str, float]:
+        if isinstance(action, (int, np.integer)):
+            return original(action)
+        return original(1)  # an index outside [0, 2]: no lane-change term
+
+    base._rewards = rewards

@@ -7,7 +7,8 @@ entry points (:func:`make_scalenet_env`, :func:`make_random_density_env`, :func:
 the check of a config's keys against the scenario's, and the fit of the simulation frequency.
 ``gym.make(id, config={...}, predictor=..., max_vehicles=..., radius=...)`` passes its keyword
 arguments through. Unless the user's ``config`` sets it, the simulation runs at 10 Hz so that
-every frame lies on the 0.5 s grid (the wrapper interpolates where frames do not).
+every frame lies on the 0.5 s grid (the wrapper interpolates where frames do not); the ``-fast``
+ids keep highway-fast's own 5 Hz where their policy frequency divides it.
 """
 
 from __future__ import annotations
@@ -109,15 +110,27 @@ def _make_base(base_id: str, config: dict | None, render_mode: str | None) -> gy
     import highway_env  # noqa: F401  (registers the base ids)
 
     env = gym.make(base_id, render_mode=render_mode)
-    check_config_keys(config, env.unwrapped.default_config(), f"{base_id} config")
-    settings = {"simulation_frequency": GRID_SIMULATION_FREQUENCY, **(config or {})}
+    defaults = env.unwrapped.default_config()
+    check_config_keys(config, defaults, f"{base_id} config")
+    # The -fast scenarios keep their own (5 Hz) simulation where the policy frequency divides it;
+    # the history interpolates the off-grid frames. Every other id runs at 10 Hz.
+    frequency = defaults["simulation_frequency"] if _is_fast(base_id) else GRID_SIMULATION_FREQUENCY
+    settings = {"simulation_frequency": frequency, **(config or {})}
     base = env.unwrapped
     base.configure(settings)
     base.configure(fit_simulation_frequency(base.config, config))
     # highway-env builds its spaces at construction and again at reset: build them for this
     # config now, so the wrapper declares the right spaces and agents see the right action type.
     base.define_spaces()
+    from envs.highway import tolerate_continuous_actions
+
+    tolerate_continuous_actions(base)
     return env
+
+
+def _is_fast(base_id: str) -> bool:
+    """Whether ``base_id`` is one of highway-env's ``-fast`` (RL training) scenarios."""
+    return "-fast-" in base_id
 
 
 def make_scalenet_env(
@@ -128,13 +141,19 @@ def make_scalenet_env(
     radius: float = 50.0,
     render_mode: str | None = None,
     warmup_s: float = 0.0,
+    inner_observation: bool = True,
 ) -> gym.Env:
     """Entry point of every ``scalenet_sim/<id>``: the highway-env id wrapped for prediction."""
     from envs.wrapper import ScaleNetObservation
 
     env = _make_base(base_id, config, render_mode)
     return ScaleNetObservation(
-        env, predictor=predictor, max_vehicles=max_vehicles, radius=radius, warmup_s=warmup_s
+        env,
+        predictor=predictor,
+        max_vehicles=max_vehicles,
+        radius=radius,
+        warmup_s=warmup_s,
+        inner_observation=inner_observation,
     )
 
 
@@ -149,6 +168,7 @@ def make_traffic_env(
     vehicles_density: tuple[float, float] = (0.5, 2.5),
     warmup_s: float = 5.0,
     render_mode: str | None = None,
+    inner_observation: bool = True,
 ) -> gym.Env:
     """Entry point of the interacting-traffic ids (``highway-interactive-v0`` and kin).
 
@@ -169,7 +189,12 @@ def make_traffic_env(
     )
     env = DriverPopulation(env, traffic)
     return ScaleNetObservation(
-        env, predictor=predictor, max_vehicles=max_vehicles, radius=radius, warmup_s=warmup_s
+        env,
+        predictor=predictor,
+        max_vehicles=max_vehicles,
+        radius=radius,
+        warmup_s=warmup_s,
+        inner_observation=inner_observation,
     )
 
 

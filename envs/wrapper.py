@@ -34,6 +34,7 @@ from highway-env's internals goes through :mod:`envs.highway`.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
@@ -48,6 +49,7 @@ from envs.highway import (
     observe_inner,
     on_frames,
     simulate_env_ahead,
+    skip_inner_observation,
     warm_up,
 )
 from envs.history import VehicleHistory
@@ -56,9 +58,61 @@ from scalenet_sim.frames import Pose
 from scalenet_sim.graph import SceneBuilder, normalize_edges
 from scalenet_sim.predictors import ConstantVelocityPredictor, Predictor, load_predictor
 
-__all__ = ["ORACLE", "ScaleNetObservation", "WallTime", "find_wrapper"]
+__all__ = [
+    "ORACLE",
+    "PENDING",
+    "PendingPrediction",
+    "ScaleNetObservation",
+    "WallTime",
+    "fill_predictions",
+    "find_wrapper",
+]
 
 ORACLE = "oracle"
+
+#: ``info`` key of a deferred observation's :class:`PendingPrediction`.
+PENDING = "scalenet_pending"
+
+
+@dataclass(frozen=True)
+class PendingPrediction:
+    """The predictor's input of one observation whose prediction was deferred.
+
+    What a deferring :class:`ScaleNetObservation` puts under ``info[PENDING]`` (small arrays, so
+    it crosses a subprocess pipe cheaply) for :mod:`envs.vector` to predict in one batch.
+
+    Attributes:
+        states: ``states_world[T, K+1, 5]`` the ego (slot 0) and every vehicle in range.
+        valid: ``[T, K+1]`` bool.
+        slots: vehicles in the observation (ego included), ``min(K+1, M+1)``.
+    """
+
+    states: np.ndarray
+    valid: np.ndarray
+    slots: int
+
+
+def fill_predictions(
+    observation: dict[str, np.ndarray],
+    slots: int,
+    future: np.ndarray,
+    predicted: np.ndarray,
+    bounds: gym.spaces.Box,
+) -> None:
+    """Write a scene's predictions into an observation (in place), clipped to ``bounds``.
+
+    Args:
+        observation: the observation (or one sub-env's views of a vector observation).
+        slots: vehicles in the observation, ego included.
+        future: ``[K+1, F, 2]`` the predictor's future of the scene (ego-now frame).
+        predicted: ``[K+1]`` bool, which rows are predictions.
+        bounds: the ``predictions`` Box of the observation space.
+    """
+    rows = slice(0, slots - 1)
+    observation[spec.PREDICTIONS][rows] = np.clip(
+        future[1:slots], bounds.low[rows], bounds.high[rows]
+    )
+    observation[spec.PREDICTION_MASK][rows] = predicted[1:slots]
 
 
 class WallTime(float):
@@ -94,6 +148,13 @@ class ScaleNetObservation(gym.Wrapper):
             IDM/MOBIL (:func:`envs.highway.warm_up`): traffic settles from its spawn transient
             and every vehicle has a full history; the episode's ``duration`` counts from after
             it, and ``info`` says ``warmup_s`` and whether the ego crashed during it.
+        defer_prediction: build the scene and the graph but do not run the predictor:
+            ``predictions`` and ``prediction_mask`` stay 0 and ``info[PENDING]`` holds the
+            predictor's input, for a vector wrapper of :mod:`envs.vector` that predicts every
+            sub-env in one pass (it switches this on itself, see :meth:`defer_predictions`).
+        inner_observation: False: the wrapped env no longer computes its own observation
+            (:func:`envs.highway.skip_inner_observation`): ``observation`` is a constant zero
+            array of its space — for agents that read only the graph and the predictions.
     """
 
     def __init__(
@@ -103,8 +164,13 @@ class ScaleNetObservation(gym.Wrapper):
         max_vehicles: int = 16,
         radius: float = 50.0,
         warmup_s: float = 0.0,
+        defer_prediction: bool = False,
+        inner_observation: bool = True,
     ) -> None:
         check_single_agent(env)
+        if not isinstance(inner_observation, bool):
+            raise ValueError(f"inner_observation must be True or False; got {inner_observation!r}")
+        self.inner_observation = inner_observation
         super().__init__(env)
         if isinstance(max_vehicles, bool) or not isinstance(max_vehicles, int) or max_vehicles < 1:
             raise ValueError(f"max_vehicles must be a positive integer; got {max_vehicles!r}")
@@ -118,6 +184,8 @@ class ScaleNetObservation(gym.Wrapper):
             raise ValueError(f"warmup_s must be a number of seconds >= 0; got {warmup_s!r}")
         self.warmup_s = float(warmup_s)
         self.oracle = isinstance(predictor, str) and predictor == ORACLE
+        self._predictor_source = predictor
+        self.defer_prediction = False
         self.predictor = None if self.oracle else load_predictor(predictor, radius=self.radius)
         model = self.predictor or ConstantVelocityPredictor(radius=self.radius)
         self.history_steps = model.history_steps
@@ -134,6 +202,28 @@ class ScaleNetObservation(gym.Wrapper):
             max_vehicles, self.history_steps, self.future_steps, self.radius
         )
         self.observation_space = self.observation_spec.space(env.observation_space)
+        self.defer_predictions(defer_prediction)
+
+    def defer_predictions(self, on: bool = True) -> tuple[Any, float]:
+        """Switch deferred prediction on or off (see ``defer_prediction``).
+
+        Returns:
+            ``(predictor, radius)`` as this wrapper was given them: what the vector wrapper
+            loads to predict for it.
+
+        Raises:
+            ValueError: ``on`` is not a bool, or the predictor is the oracle (it simulates this
+                env ahead: it cannot run anywhere else).
+        """
+        if not isinstance(on, bool):
+            raise ValueError(f"defer_prediction must be True or False; got {on!r}")
+        if on and self.oracle:
+            raise ValueError(
+                "oracle predictions simulate the env itself ahead and cannot be deferred to a "
+                "vector wrapper; use predictor='oracle' without batched prediction"
+            )
+        self.defer_prediction = on
+        return self._predictor_source, self.radius
 
     # ------------------------------------------------------------------ recording
 
@@ -155,6 +245,9 @@ class ScaleNetObservation(gym.Wrapper):
         fit_simulation_frequency(config, user=config)  # refuses; never changes the config here
         obs, info = self.env.reset(seed=seed, options=options)
         base = self.env.unwrapped
+        if not self.inner_observation:
+            skip_inner_observation(base)
+            obs = observe_inner(base)
         self.history.reset()
         on_frames(base, self._record_frame)
         self.history.record(frame_time(base), base.road.vehicles)
@@ -219,9 +312,10 @@ class ScaleNetObservation(gym.Wrapper):
         scene, _ = self.scene_builder([states], [valid], [0])
         graph_ms = (time.perf_counter() - started) * 1e3
         started = time.perf_counter()
+        future = None
         if self.oracle:
             future = self._oracle_future(ids, objects)
-        else:
+        elif not self.defer_prediction:
             assert self.predictor is not None
             with torch.inference_mode():
                 future = self.predictor.predict_tensors(scene)[0].float().cpu().numpy()
@@ -229,17 +323,18 @@ class ScaleNetObservation(gym.Wrapper):
         slots = min(len(ids), m + 1)
         graph_valid = scene.valid[0].numpy()  # [T, K+1]
         edges = normalize_edges(scene.edges[0, -1], scene.valid[0, -1]).numpy()
-        predicted = scene.target[0].numpy()
         observation = self.observation_spec.empty()
         observation[spec.NODES][:slots] = scene.nodes[0, -1, :slots].numpy()
         observation[spec.EDGES][:slots, :slots] = edges[:slots, :slots]
         observation[spec.NODE_MASK][:slots] = graph_valid[-1, :slots]
         observation[spec.HISTORY][:, :slots] = scene.states_last[0, :, :slots].numpy()
         observation[spec.HISTORY_MASK][:, :slots] = graph_valid[:, :slots]
-        observation[spec.PREDICTIONS][: slots - 1] = future[1:slots]
-        observation[spec.PREDICTION_MASK][: slots - 1] = predicted[1:slots]
         observation[spec.EGO_POSE][:] = Pose.of_vehicle(self.env.unwrapped.vehicle).as_array()
         observation = self.observation_spec.clip({spec.INNER: obs, **observation})
+        if future is not None:
+            predicted = scene.target[0].numpy()
+            bounds = self.observation_space[spec.PREDICTIONS]
+            fill_predictions(observation, slots, future, predicted, bounds)
         self._last_obs = observation
         slot_ids = np.full(m + 1, -1, dtype=np.int64)
         slot_ids[:slots] = ids[:slots]
@@ -253,6 +348,8 @@ class ScaleNetObservation(gym.Wrapper):
             slot_vehicle_ids=slot_ids,
             measured_density=self._density(len(in_range) + 1),
         )
+        if future is None:
+            info[PENDING] = PendingPrediction(states, valid, slots)
         return observation, info
 
     def _density(self, vehicles: int) -> float:
