@@ -402,3 +402,217 @@ def test_store_appends_whole_lines_and_cuts_a_partial_last_line(tmp_path) -> Non
     assert len(path.read_text().splitlines()) == 3
     with pytest.raises(ValueError, match="other columns"):
         EpisodeStore(path, [*columns, "y"]).open()
+
+
+# ---------------------------------------------------------------------- provenance and resuming
+
+
+def test_git_commit_is_the_checkout_commit_dirty_or_empty(tmp_path) -> None:
+    import subprocess
+
+    from scalenet_sim.evaluation.runner import git_commit
+
+    assert git_commit(tmp_path) == ""  # not a checkout: empty, no error
+    repo = tmp_path / "repo"
+    repo.mkdir()
+
+    def git(*args: str) -> str:
+        return subprocess.run(
+            ["git", "-C", str(repo), *args], check=True, capture_output=True, text=True
+        ).stdout.strip()
+
+    git("init", "-q")
+    (repo / "a.txt").write_text("1")
+    git("add", "a.txt")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "one")
+    head = git("rev-parse", "HEAD")
+    assert git_commit(repo) == head
+    (repo / "untracked.txt").write_text("x")
+    assert git_commit(repo) == head  # untracked files do not make it dirty
+    (repo / "a.txt").write_text("2")
+    assert git_commit(repo) == head + "-dirty"
+    commit = git_commit()  # this package's checkout, or "" when installed: never raises
+    assert commit == "" or len(commit.removesuffix("-dirty")) == 40
+
+
+def test_resuming_into_a_folder_with_an_older_header_is_refused(tmp_path) -> None:
+    import json
+
+    from scalenet_sim.evaluation import run_sweep
+
+    config = SweepConfig(agents=("idle",), envs={"highway-v0": {"duration": 2}}, episodes=1)
+    out = tmp_path / "old"
+    out.mkdir()
+    (out / "config.json").write_text(
+        json.dumps({"config_hash": config.config_hash, "config": config.to_dict()})
+    )
+    new = ("git_commit", "traffic", "near_misses_per_km", "false_safe_rate")
+    old_header = [c for c in episode_columns() if c not in new]
+    text = ",".join(old_header) + "\n"
+    (out / "episodes.csv").write_text(text)
+    with pytest.raises(ValueError, match="another version of the evaluator") as error:
+        run_sweep(config, out=out, progress=False, report=False)
+    message = str(error.value)
+    assert str(out / "episodes.csv") in message and "new --out folder" in message
+    assert "git_commit" in message  # names what is missing
+    assert (out / "episodes.csv").read_text() == text  # nothing migrated, nothing lost
+
+
+def test_new_settings_keep_the_hash_of_older_configs() -> None:
+    # The hash of the default config as computed before near_miss_* and power_* existed:
+    # folders written then still resume (their config.json hash is unchanged).
+    assert SweepConfig().config_hash == "de73e5bbb302da11"
+    assert SweepConfig(power_width=0.1, power_relative=0.2).config_hash == "de73e5bbb302da11"
+    assert SweepConfig(near_miss_ttc=2.0).config_hash != "de73e5bbb302da11"
+    recorded = {k: v for k, v in SweepConfig().to_dict().items() if not k.startswith("near_")}
+    assert SweepConfig().differences(recorded, "old") == []
+    assert SweepConfig(near_miss_ttc=2.0).differences(recorded, "old") == [
+        "near_miss_ttc: null in old, 2.0 now"
+    ]
+
+
+def test_agent_specs_with_keyword_arguments() -> None:
+    from scalenet_sim.evaluation.config import format_agent_spec, parse_agent_spec
+    from scalenet_sim.evaluation.episode import load_agent
+
+    assert parse_agent_spec("planner-cv?headway=1.5&name=x") == (
+        "planner-cv",
+        {"headway": 1.5, "name": "x"},
+    )
+    assert format_agent_spec("a", {"z": 1, "b": True, "s": "1.0"}) == 'a?b=true&s="1.0"&z=1'
+    config = SweepConfig(
+        agents=("idm", "planner-cv?b=2&a=1", {"name": "idle", "action": [0, 1]}), episodes=1
+    )
+    assert config.agents == ("idm", "planner-cv?a=1&b=2", "idle?action=0", "idle?action=1")
+    assert SweepConfig.from_dict(config.to_dict()) == config
+    assert config.config_hash != config.replace(agents=("idm",)).config_hash
+    assert {t.agent for t in config.tasks()} == set(config.agents)
+    assert load_agent("idle?action=3").action == 3
+    refused = r"agent 'idle\?speed=3': idle does not take the parameter 'speed'"
+    with pytest.raises(ValueError, match=refused):
+        load_agent("idle?speed=3")
+    with pytest.raises(ValueError, match="does not take the parameter 'speed'"):
+        check_agents(["idle?speed=3"])
+    with pytest.raises(ValueError, match="is not KEY=VALUE"):
+        SweepConfig(agents=("idle?3",))
+
+
+def test_readme_metric_table_is_the_registry() -> None:
+    from scalenet_sim.evaluation.report import _metric_table
+
+    assert _metric_table() in (ROOT / "README.md").read_text(), (
+        "README's metric table is out of date: paste scalenet_sim.evaluation.report._metric_table()"
+    )
+
+
+def test_power_analysis_of_paired_differences() -> None:
+    from scalenet_sim.evaluation.stats import Z_95, episodes_needed, target_width
+
+    rng = np.random.default_rng(0)
+    collided_b = (rng.uniform(size=12) < 0.3).astype(float)
+    speed_a = 20.0 + rng.normal(0, 1, 12)
+    speed_b = speed_a + 0.5 + rng.normal(0, 2, 12)
+    rows = []
+    for s in range(12):
+        rows.append(
+            {
+                "env": "e",
+                "agent": "A",
+                "density": "1.0",
+                "seed": s,
+                "episode": s,
+                "status": "ok",
+                "collided": 0.0,
+                "mean_speed": speed_a[s],
+                "wall_s": 2.0,
+            }
+        )
+        rows.append({"env": "e", "agent": "B", "density": "1.0", "seed": s, "episode": s,
+                     "status": "ok", "collided": collided_b[s], "mean_speed": speed_b[s],
+                     "wall_s": 4.0})  # fmt: skip
+    out = {p["metric"]: p for p in paired_differences(rows, metrics=["collided", "mean_speed"])}
+    sd = np.std(collided_b, ddof=1)
+    c = out["collided"]
+    assert c["sd"] == pytest.approx(sd) and c["target_width"] == 0.05
+    assert c["n_needed"] == math.ceil((Z_95 * sd / 0.05) ** 2)
+    assert c["half_width"] == pytest.approx((c["ci_high"] - c["ci_low"]) / 2)
+    assert c["wall_s_per_pair"] == 6.0
+    assert c["core_hours_needed"] == pytest.approx(c["n_needed"] * 6.0 / 3600)
+    m = out["mean_speed"]  # a metric with a unit: 10 % of A's mean by default
+    assert m["target_width"] == pytest.approx(0.1 * speed_a.mean())
+    sd = np.std(speed_b - speed_a, ddof=1)
+    assert m["n_needed"] == math.ceil((Z_95 * sd / m["target_width"]) ** 2)
+    power = {"width": 0.1, "widths": {"mean_speed": 0.5}}
+    again = {p["metric"]: p for p in paired_differences(rows, power=power)}
+    assert again["mean_speed"]["target_width"] == 0.5
+    assert again["collided"]["target_width"] == 0.1
+    # The formula and its edges.
+    assert episodes_needed(0.5, 0.05) == math.ceil((Z_95 * 10) ** 2) == 385
+    assert math.isnan(episodes_needed(0.0, 0.05))  # no variation seen: no estimate
+    assert episodes_needed(0.01, 1.0) == 2
+    assert target_width("false_safe_rate", 7.0) == 0.05
+    assert math.isnan(target_width("mean_speed", 0.0))
+
+
+def _frontier_rows(seeds: int = 20) -> list[dict]:
+    """Two families over g = 1, 2, 3: speeds 10, 20, 30 m/s; B has 1 near miss/km fewer."""
+    rng = np.random.default_rng(1)
+    rows = []
+    for s in range(seeds):
+        noise = rng.normal(0, 0.3)  # the seed's traffic: shared by every agent (paired)
+        for family, offset in (("fam-a", 0.0), ("fam-b", -1.0)):
+            for g, speed in ((1, 10.0), (2, 20.0), (3, 30.0)):
+                rows.append(
+                    {
+                        "env": "e", "agent": f"{family}?g={g}", "density": "2.0", "seed": s,
+                        "episode": s, "status": "ok", "mean_speed": speed,
+                        "near_misses_per_km": 4.0 - g + offset + noise, "wall_s": 1.0,
+                    }
+                )  # fmt: skip
+    return rows
+
+
+def test_frontier_area_between_two_families_with_a_paired_ci() -> None:
+    from scalenet_sim.evaluation.stats import frontier_areas, frontier_points
+
+    rows = _frontier_rows()
+    assert set(frontier_points(rows)) == {("e", "2.0", "fam-a"), ("e", "2.0", "fam-b")}
+    (area,) = frontier_areas(rows, seed=0, resamples=200)
+    assert (area["family_a"], area["family_b"], area["n"]) == ("fam-a", "fam-b", 20)
+    assert area["area"] == pytest.approx(-20.0)  # −1 /km over 20 m/s of shared speed range
+    assert area["mean_gap"] == pytest.approx(-1.0)
+    assert (area["x_low"], area["x_high"]) == (10.0, 30.0)
+    # The noise is shared by both families on a seed: the paired CI is (nearly) a point.
+    assert area["ci_low"] == pytest.approx(-20.0, abs=1e-6)
+    assert area["ci_high"] == pytest.approx(-20.0, abs=1e-6)
+    # Agents without keyword arguments are no frontier.
+    assert frontier_areas([{**r, "agent": "plain"} for r in rows]) == []
+
+
+def test_report_writes_power_columns_and_the_frontier(tmp_path) -> None:
+    import csv
+    import json
+
+    from scalenet_sim.evaluation import write_report
+
+    config = SweepConfig(agents=("idle",), episodes=1)
+    rows = _frontier_rows(6)
+    columns = episode_columns()
+    numeric = [m for m, d in METRICS.items() if d.aggregate != "category"]
+    for r in rows:
+        r.update({m: r.get(m, 0.0) for m in numeric}, config_hash=config.config_hash)
+    with EpisodeStore(tmp_path / "episodes.csv", columns) as store:
+        store.open()
+        for r in rows:
+            store.append(r)
+    saved = {"config_hash": config.config_hash, "config": {**config.to_dict(), "power_width": 0.1}}
+    (tmp_path / "config.json").write_text(json.dumps(saved))
+    written = write_report(tmp_path)
+    assert {"frontier.csv", "frontier.png", "paired.csv"} <= set(written)
+    with (tmp_path / "paired.csv").open() as handle:
+        paired = list(csv.DictReader(handle))
+    assert {"sd", "half_width", "target_width", "n_needed", "core_hours_needed"} <= set(paired[0])
+    collided = [p for p in paired if p["metric"] == "collided"]
+    assert collided and all(float(p["target_width"]) == 0.1 for p in collided)
+    report = (tmp_path / "report.md").read_text()
+    assert "## Safety–efficiency frontiers" in report and "seeds needed" in report

@@ -21,6 +21,7 @@ import copy
 import dataclasses
 import hashlib
 import importlib
+import itertools
 import json
 import math
 import os
@@ -36,7 +37,9 @@ __all__ = [
     "SweepConfig",
     "density_key",
     "episode_seed",
+    "format_agent_spec",
     "normalize_env_id",
+    "parse_agent_spec",
     "shipped_sweeps",
     "sweep_path",
 ]
@@ -160,6 +163,114 @@ def episode_seed(seed: int, env: str, density: float | None, episode: int) -> in
     return int(hashlib.sha256(text.encode()).hexdigest()[:8], 16)
 
 
+# ---------------------------------------------------------------------- agent specs
+
+
+def _spec_value(text: str) -> Any:
+    """A keyword value of an agent spec: a JSON number / bool / quoted string, else the text."""
+    try:
+        value = json.loads(text)
+    except ValueError:
+        return text
+    if isinstance(value, bool | int | float | str):
+        return value
+    return text
+
+
+def _spec_text(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            raise ValueError(f"agent parameters must be finite numbers; got {value!r}")
+        return repr(value)
+    if isinstance(value, str):
+        text = value
+        plain = _spec_value(text) == text and not any(c in text for c in '&=?, "')
+        return text if plain else json.dumps(text)
+    raise ValueError(
+        f"agent parameters are numbers, booleans or strings; got {type(value).__name__} {value!r}"
+    )
+
+
+def parse_agent_spec(spec: str) -> tuple[str, dict[str, Any]]:
+    """``(name, keyword arguments)`` of an agent spec ``NAME[?KEY=VALUE[&KEY=VALUE…]]``.
+
+    ``NAME`` is a registered agent or a ``module:attr`` factory; each VALUE is read as JSON (a
+    number, ``true`` / ``false``, a quoted string) or else taken as plain text, e.g.
+    ``lattice-cv?time_gap=1.0&comfort_brake=3``.
+
+    Raises:
+        ValueError: an empty name, a parameter without ``=``, or a parameter given twice.
+    """
+    name, _, query = str(spec).strip().partition("?")
+    name = name.strip()
+    if not name:
+        raise ValueError(f"agent spec {spec!r} has no agent name before '?'")
+    kwargs: dict[str, Any] = {}
+    for part in query.split("&") if query else []:
+        key, eq, text = part.partition("=")
+        key = key.strip()
+        if not eq or not key.isidentifier():
+            raise ValueError(
+                f"agent spec {spec!r}: {part!r} is not KEY=VALUE (KEY a Python identifier)"
+            )
+        if key in kwargs:
+            raise ValueError(f"agent spec {spec!r} gives {key!r} twice")
+        kwargs[key] = _spec_value(text.strip())
+    return name, kwargs
+
+
+def format_agent_spec(name: str, kwargs: dict[str, Any] | None = None) -> str:
+    """The canonical spec of an agent with keyword arguments (``lattice-cv?time_gap=1.0``).
+
+    Keys sorted, values normalised; the plain name without any. The inverse of
+    :func:`parse_agent_spec`, and what the ``agent`` column and the config hash hold.
+    """
+    if not kwargs:
+        return name
+    return name + "?" + "&".join(f"{k}={_spec_text(kwargs[k])}" for k in sorted(kwargs))
+
+
+def _agent_entries(entry: Any) -> list[str]:
+    """The canonical specs of one ``agents`` entry.
+
+    A spec string, or a table ``{name = …, KEY = VALUE | [VALUES…]}`` whose list values are
+    swept (every combination, in order).
+    """
+    if isinstance(entry, str):
+        if not entry.strip():
+            return [""]  # refused with the other empty names
+        return [format_agent_spec(*parse_agent_spec(entry))]
+    if not isinstance(entry, dict) or not isinstance(entry.get("name"), str):
+        raise ValueError(
+            f"an agents entry is a name, NAME?KEY=VALUE, or a table with a name; got {entry!r}"
+        )
+    name, kwargs = parse_agent_spec(entry["name"])
+    axes: list[tuple[str, list[Any]]] = []
+    for key, value in entry.items():
+        if key == "name":
+            continue
+        if not str(key).isidentifier():
+            raise ValueError(f"agent {name!r}: parameter {key!r} is not a Python identifier")
+        if key in kwargs:
+            raise ValueError(f"agent {name!r} gives {key!r} twice")
+        values = list(value) if isinstance(value, list | tuple) else [value]
+        if not values:
+            raise ValueError(f"agent {name!r}: parameter {key!r} has an empty list of values")
+        axes.append((str(key), values))
+    specs = []
+    for combination in itertools.product(*(values for _, values in axes)):
+        chosen = {**kwargs, **{k: v for (k, _), v in zip(axes, combination, strict=True)}}
+        specs.append(format_agent_spec(name, chosen))
+    return specs
+
+
+# ---------------------------------------------------------------------- metric parameters
+
+
 @dataclass(frozen=True)
 class MetricParams:
     """Thresholds of the metrics that have one (part of the sweep config and its hash)."""
@@ -170,6 +281,10 @@ class MetricParams:
     """[m/s²] ``hard_brakes`` counts decelerations below this."""
     time_cap: float = 10.0
     """[s] TTC and time headway above this (or undefined: no closing leader) count as this."""
+    near_miss_ttc: float = 1.5
+    """[s] a frame is a near miss when its TTC to the leader is below this …"""
+    near_miss_headway: float = 0.5
+    """[s] … or its time gap to the leader (gap / ego speed) is below this."""
 
 
 @dataclass(frozen=True)
@@ -219,6 +334,11 @@ _FIELD_DOCS = {
     "time_cap": "[s] cap of TTC and time headway",
     "videos": "episode indices recorded as GIFs in every cell",
     "episode_timeout": "[s] wall-clock limit per episode (default: from the episode duration)",
+    "near_miss_ttc": "[s] TTC below which a frame is a near miss",
+    "near_miss_headway": "[s] time gap below which a frame is a near miss",
+    "power_width": "target 95 % CI half-width of rates and fractions in the power analysis",
+    "power_widths": "table metric -> target 95 % CI half-width (in the metric's unit)",
+    "power_relative": "target half-width of other metrics, as a fraction of the baseline mean",
 }
 
 #: The default per-episode wall-clock limit: this many seconds per simulated second, and at
@@ -228,7 +348,11 @@ TIMEOUT_PER_SIMULATED_S = 20.0
 MIN_EPISODE_TIMEOUT = 300.0  # [s]
 _FALLBACK_DURATION = 60.0  # [s] simulated, for a scenario without a duration setting
 #: Fields that decide nothing about an episode's result and so are not part of the config hash.
-_UNHASHED = ("name", "episode_timeout")
+_UNHASHED = ("name", "episode_timeout", "power_width", "power_widths", "power_relative")
+#: Hashed fields added after sweeps had been run: left out of the hash (and of
+#: :meth:`SweepConfig.differences`) while they have these values, so that the hash of every config
+#: written before they existed, and so resuming its folder, is unchanged.
+_HASHED_IF_CHANGED = {"near_miss_ttc": 1.5, "near_miss_headway": 0.5}
 
 
 def _check_envs(
@@ -316,7 +440,12 @@ class SweepConfig:
     envs: dict[str, dict[str, Any]] = field(default_factory=lambda: {"highway-v0": {}})
     """Env id (with or without ``scalenet_sim/``) → the highway-env config of its cells."""
     agents: tuple[str, ...] = ("idm",)
-    """Agent names (``agents.agent_names()``) or ``module:attr`` factories, in report order."""
+    """Agent specs, in report order: registered names (``agents.agent_names()``) or
+    ``module:attr`` factories, each optionally with keyword arguments for its factory,
+    ``NAME?KEY=VALUE&…`` (:func:`parse_agent_spec`); in TOML also a table
+    ``{name = "lattice-cv", time_gap = [0.8, 1.0, 1.5]}`` whose lists are swept (one agent per
+    value). Stored, hashed and written to the ``agent`` column in canonical form
+    (:func:`format_agent_spec`)."""
     densities: tuple[float, ...] = ()
     """``vehicles_density`` values (``vehicles_count`` scaled with them); empty: no density axis."""
     episodes: int = 3
@@ -341,13 +470,32 @@ class SweepConfig:
     """[s] wall-clock limit of one episode; past it the episode's worker is killed and its row
     fails (rerun it with ``--retry-failed``). None: ``max(MIN_EPISODE_TIMEOUT,
     TIMEOUT_PER_SIMULATED_S × the episode's simulated duration)``. Not part of the hash."""
+    near_miss_ttc: float = 1.5
+    """[s] TTC threshold of ``near_misses_per_km`` (a frame with TTC below it is a near miss)."""
+    near_miss_headway: float = 0.5
+    """[s] time-gap threshold of ``near_misses_per_km`` (gap / ego speed below it)."""
+    power_width: float = 0.05
+    """Power analysis (report only, not hashed): the target 95 % CI half-width of the paired
+    difference of a rate or a fraction (``collided``, ``false_safe_rate``, …)."""
+    power_widths: dict[str, float] = field(default_factory=dict)
+    """Power analysis: metric → target 95 % CI half-width in that metric's unit (e.g.
+    ``{mean_speed = 0.5, near_misses_per_km = 0.2}``); overrides the two rules here."""
+    power_relative: float = 0.1
+    """Power analysis: the target half-width of any other metric, as this fraction of the
+    baseline agent's mean in the cell."""
 
     def __post_init__(self) -> None:
         envs, env_problems, setting_problems = _check_envs(self.envs, self._densities())
         object.__setattr__(self, "envs", envs)
         problems: list[str] = []
         agent_list = (self.agents,) if isinstance(self.agents, str) else tuple(self.agents)
-        object.__setattr__(self, "agents", tuple(str(a).strip() for a in agent_list))
+        specs: list[str] = []
+        for entry in agent_list:
+            try:
+                specs += _agent_entries(entry)
+            except ValueError as error:
+                problems.append(str(error))
+        object.__setattr__(self, "agents", tuple(specs))
         if not self.agents or any(not a for a in self.agents):
             problems.append(f"agents must be non-empty names; got {list(self.agents)!r}")
         if len(set(self.agents)) != len(self.agents):
@@ -405,7 +553,15 @@ class SweepConfig:
             problems.append(f"episodes must be at least 1; got {self.episodes}")
         if isinstance(self.max_vehicles, int) and self.max_vehicles < 1:
             problems.append(f"max_vehicles must be at least 1; got {self.max_vehicles}")
-        for name in ("radius", "ttc_threshold", "time_cap"):
+        for name in (
+            "radius",
+            "ttc_threshold",
+            "time_cap",
+            "near_miss_ttc",
+            "near_miss_headway",
+            "power_width",
+            "power_relative",
+        ):
             value = getattr(self, name)
             if not isinstance(value, int | float) or isinstance(value, bool) or value <= 0:
                 problems.append(f"{name} must be a positive number; got {value!r}")
@@ -421,6 +577,16 @@ class SweepConfig:
                 f"ttc_threshold ({self.ttc_threshold} s) must be below time_cap "
                 f"({self.time_cap} s), the TTC given to frames without a closing leader"
             )
+        widths = self.power_widths
+        if not isinstance(widths, dict) or any(
+            not isinstance(v, int | float) or isinstance(v, bool) or not v > 0
+            for v in widths.values()
+        ):
+            problems.append(
+                f"power_widths must be a table of metric = positive width; got {widths!r}"
+            )
+        else:
+            object.__setattr__(self, "power_widths", {str(k): float(v) for k, v in widths.items()})
         if not isinstance(self.hard_brake, int | float) or self.hard_brake >= 0:
             problems.append(
                 f"hard_brake must be a negative acceleration [m/s²]; got {self.hard_brake!r}"
@@ -488,13 +654,22 @@ class SweepConfig:
         data = self.to_dict()
         for name in _UNHASHED:
             data.pop(name)
+        for name, default in _HASHED_IF_CHANGED.items():
+            if data[name] == default:
+                data.pop(name)
         text = json.dumps(data, sort_keys=True, separators=(",", ":"), allow_nan=False)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
     @property
     def metric_params(self) -> MetricParams:
         """The thresholds the metrics use."""
-        return MetricParams(self.ttc_threshold, self.hard_brake, self.time_cap)
+        return MetricParams(
+            self.ttc_threshold,
+            self.hard_brake,
+            self.time_cap,
+            self.near_miss_ttc,
+            self.near_miss_headway,
+        )
 
     # ------------------------------------------------------------------ tasks
 
@@ -568,5 +743,5 @@ class SweepConfig:
         return [
             f"{k}: {json.dumps(recorded.get(k))} in {where}, {json.dumps(mine[k])} now"
             for k in mine
-            if k not in _UNHASHED and recorded.get(k) != mine[k]
+            if k not in _UNHASHED and recorded.get(k, _HASHED_IF_CHANGED.get(k)) != mine[k]
         ]

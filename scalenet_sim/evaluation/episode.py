@@ -39,8 +39,15 @@ from typing import Any
 
 import numpy as np
 
-from envs.highway import restore_vehicle_constants
-from scalenet_sim.evaluation.config import NAMESPACE, EpisodeTask, density_key
+from envs.highway import frame_time, restore_vehicle_constants
+from scalenet_sim.evaluation.audit import is_auditable
+from scalenet_sim.evaluation.config import (
+    NAMESPACE,
+    EpisodeTask,
+    density_key,
+    format_agent_spec,
+    parse_agent_spec,
+)
 from scalenet_sim.evaluation.metrics import EpisodeTrace, classify_collision
 from scalenet_sim.frames import Pose
 
@@ -90,14 +97,34 @@ def versions() -> dict[str, str]:
 
 
 def load_agent(spec: str) -> Any:
-    """An agent from a registered name (``agents.load``) or a ``module:attr`` factory."""
-    if ":" in spec:
-        module, _, attr = spec.partition(":")
-        factory = getattr(importlib.import_module(module), attr)
-        return factory()
-    import agents
+    """An agent from a spec: a registered name (``agents.load``) or a ``module:attr`` factory.
 
-    return agents.load(spec)
+    The keyword arguments of ``NAME?KEY=VALUE&…`` are passed to its factory
+    (:func:`~scalenet_sim.evaluation.config.parse_agent_spec`).
+
+    Raises:
+        ValueError: the factory takes no such keyword argument (naming the agent and it).
+    """
+    name, kwargs = parse_agent_spec(spec)
+    if ":" in name:
+        module, _, attr = name.partition(":")
+        factory = getattr(importlib.import_module(module), attr)
+    else:
+        import agents
+
+        def factory(**given: Any) -> Any:
+            return agents.load(name, **given)
+
+    try:
+        return factory(**kwargs)
+    except TypeError as error:
+        if not kwargs or "argument" not in str(error):
+            raise
+        unknown = [k for k in kwargs if repr(k) in str(error) or f"'{k}'" in str(error)]
+        named = f"parameter {unknown[0]!r}" if unknown else f"parameters {sorted(kwargs)}"
+        raise ValueError(
+            f"agent {format_agent_spec(name, kwargs)!r}: {name} does not take the {named} ({error})"
+        ) from None
 
 
 # ---------------------------------------------------------------------- process hygiene
@@ -169,6 +196,10 @@ class _Recorder:
         self.offsets = wrapper.prediction_times  # [F] s after the observation
         self.pending: deque[tuple[float, np.ndarray, np.ndarray]] = deque()
         self.errors: list[np.ndarray] = []
+        self.crashed: list[np.ndarray] = []  # [P] per scored prediction
+        self.made: list[np.ndarray] = []  # [P] the time of the observation that carried it
+        self.ids: list[np.ndarray] = []  # [P] the predicted vehicle's id
+        self.crash_time: dict[int, float] = {}  # vehicle id → first frame seen crashed [s]
         self.unscored = 0
         self.score = wrapper.history_steps >= len(self.offsets)
 
@@ -198,6 +229,12 @@ class _Recorder:
         f["crashed"].append(crashed)
         f["gap"].append(gap)
         f["closing"].append(closing)
+        if self.score:
+            from envs.highway import crashed_vehicle_ids
+
+            # the wrapper's subscriber ran first: every vehicle of this frame has its id
+            for vid in crashed_vehicle_ids(base, self.wrapper.history.vehicle_id):
+                self.crash_time.setdefault(vid, now)
 
     def observe(self, observation: dict, info: dict) -> None:
         """Record one observation; queue its predictions; score those now 4 s old."""
@@ -234,6 +271,12 @@ class _Recorder:
             self.unscored += int((~seen).sum())
             if seen.any():
                 self.errors.append(np.linalg.norm(world[seen] - future[seen], axis=-1))
+                end = float(times[-1]) + tolerance
+                self.crashed.append(
+                    np.array([self.crash_time.get(int(v), math.inf) <= end for v in ids[seen]])
+                )
+                self.made.append(np.full(int(seen.sum()), made))
+                self.ids.append(np.asarray(ids[seen], np.int64))
 
     def trace(
         self, rewards: list[float], env_step_s: list[float], agent_s: list[float]
@@ -241,6 +284,7 @@ class _Recorder:
         f, o = self.frames, self.observations
         self.unscored += sum(len(ids) for _, ids, _ in self.pending)
         errors = np.concatenate(self.errors) if self.errors else np.zeros((0, len(self.offsets)))
+        crashed = np.concatenate(self.crashed) if self.crashed else np.zeros(0, bool)
         return EpisodeTrace(
             frame_dt=1.0 / self.frequency,
             time=np.asarray(f["time"], float),
@@ -261,7 +305,62 @@ class _Recorder:
             prediction_errors=errors,
             prediction_dt=float(self.offsets[0]),
             predictions_unscored=int(self.unscored),
+            prediction_crashed=crashed.astype(bool),
+            prediction_made=np.concatenate(self.made) if self.made else np.zeros(0),
+            prediction_ids=np.concatenate(self.ids) if self.ids else np.zeros(0, np.int64),
         )
+
+
+class _Auditor:
+    """The per-decision audit of an auditable agent (:mod:`scalenet_sim.evaluation.audit`).
+
+    After every step the agent's new decisions are queued; one whose last plan time has passed
+    is re-scored by the agent against the true positions of the vehicles it checked (the
+    wrapper's :meth:`~envs.wrapper.ScaleNetObservation.truth`, as for prediction scoring) and
+    audited. Decisions whose truth never comes (the end of the episode) or is no longer retained
+    are counted as unaudited.
+    """
+
+    def __init__(self, wrapper: Any, agent: Any) -> None:
+        self.wrapper = wrapper
+        self.agent = agent
+        self.pending: list[Any] = []
+        self.scores: list[Any] = []
+        self.unaudited = 0
+
+    def collect(self, now: float) -> None:
+        """Queue the decisions made since the last call; audit those whose truth is known."""
+        self.pending.extend(self.agent.pop_decisions())
+        tolerance = 1e-6
+        waiting = []
+        for decision in self.pending:
+            times = np.asarray(decision.times, float)
+            if times.size and times[-1] > now + tolerance:
+                waiting.append(decision)
+            elif times.size == 0 or not self.wrapper.truth_retained(float(times[0])):
+                self.unaudited += 1
+            else:
+                self.scores.append(self._audit(decision, times))
+        self.pending = waiting
+
+    def _audit(self, decision: Any, times: np.ndarray) -> Any:
+        from scalenet_sim.evaluation.audit import audit_decision
+
+        positions, valid = self.wrapper.truth(decision.ids, times)  # [J, K, 2], [J, K]
+        return audit_decision(decision, self.agent.rescore(decision, positions, valid))
+
+    def finish(self) -> dict[str, Any]:
+        """The trace fields of the audit (the decisions still waiting: unaudited)."""
+        self.pending.extend(self.agent.pop_decisions())
+        self.unaudited += len(self.pending)
+        self.pending = []
+        return {
+            "auditable": True,
+            "audit_predicted_safe": np.array([s.predicted_safe for s in self.scores], bool),
+            "audit_true_safe": np.array([s.true_safe for s in self.scores], bool),
+            "audit_regret": np.array([s.regret for s in self.scores], float),
+            "decisions_unaudited": int(self.unaudited),
+        }
 
 
 # ---------------------------------------------------------------------- the episode
@@ -301,10 +400,12 @@ def _simulate(task: EpisodeTask, fields: dict[str, Any]) -> tuple[EpisodeTrace, 
         fields["policy_frequency"] = base.config.get("policy_frequency", "")
         agent.attach(env)
         observation, info = env.reset(seed=task.seed)
+        fields["traffic"] = str(info.get("traffic", "default"))
         agent.reset(seed=task.seed)
         recorder = _Recorder(wrapper)
         recorder.hook()
         recorder.observe(observation, info)
+        auditor = _Auditor(wrapper, agent) if is_auditable(agent) else None
         frames = [env.render()] if task.video else []
         rewards: list[float] = []
         env_step_s: list[float] = []
@@ -319,10 +420,15 @@ def _simulate(task: EpisodeTask, fields: dict[str, Any]) -> tuple[EpisodeTrace, 
             agent_s.append(acted - started)
             rewards.append(float(reward))
             recorder.observe(observation, info)
+            if auditor is not None:
+                auditor.collect(frame_time(base))
             if task.video:
                 frames.append(env.render())
             done = bool(terminated or truncated)
         trace = recorder.trace(rewards, env_step_s, agent_s)
+        if auditor is not None:
+            for name, value in auditor.finish().items():
+                setattr(trace, name, value)
         video = None
         if task.video:
             video = _gif(frames, fps=2 * max(1, round(float(base.config["policy_frequency"]))))
@@ -338,6 +444,7 @@ def _row_fields(task: EpisodeTask) -> dict[str, Any]:
         "seed": task.seed,
         "config_hash": task.config_hash,
         "predictor": "",
+        "traffic": "",
         "vehicles_count": "",
         "vehicles_density": "",
         "policy_frequency": "",

@@ -88,11 +88,31 @@ class EpisodeTrace:
     vehicles_in_range: np.ndarray = field(default_factory=lambda: np.zeros(0))
     """``[S+1]`` vehicles within the sensing radius at each observation."""
     prediction_errors: np.ndarray = field(default_factory=lambda: np.zeros((0, 8)))
-    """``[P, H]`` displacement error [m] of each scored prediction at +dt … +H·dt."""
+    """``[P, H]`` displacement error [m] of each prediction with a complete true future at
+    +dt … +H·dt (those of vehicles that crashed included: see ``prediction_crashed``)."""
     prediction_dt: float = 0.5
     """Seconds between prediction horizons."""
     predictions_unscored: int = 0
     """Predictions that could not be scored (the vehicle left, or the episode ended first)."""
+    prediction_crashed: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    """``[P]`` bool: the predicted vehicle's ``crashed`` flag was set at some time up to the end
+    of that prediction's horizon (empty: none did)."""
+    prediction_made: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    """``[P]`` the time [s] (simulator clock) of the observation that carried each prediction."""
+    prediction_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    """``[P]`` the predicted vehicle's stable id (as in ``info["slot_vehicle_ids"]``)."""
+    auditable: bool = False
+    """The agent recorded its decisions for the per-decision audit
+    (:mod:`~scalenet_sim.evaluation.audit`)."""
+    audit_predicted_safe: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    """``[D]`` bool, per audited decision: the agent's own predictions called its choice safe."""
+    audit_true_safe: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    """``[D]`` bool: the chosen plan is safe against the true futures."""
+    audit_regret: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    """``[D]`` the chosen plan's true cost minus the lowest true cost of the candidates."""
+    decisions_unaudited: int = 0
+    """Decisions whose true future was not (fully) known: made in the last seconds of the
+    episode, or older than the history keeps when they came due."""
 
     @property
     def steps(self) -> int:
@@ -110,6 +130,15 @@ class EpisodeTrace:
         """The pre-collision frames."""
         first = self.first_crash
         return slice(0, len(self.time) if first is None else first)
+
+    @property
+    def scored_errors(self) -> np.ndarray:
+        """``[P', H]`` the rows of ``prediction_errors`` of vehicles that did not crash."""
+        errors = np.asarray(self.prediction_errors, float)
+        crashed = np.asarray(self.prediction_crashed, bool)
+        if crashed.size == 0:
+            return errors
+        return errors[~crashed]
 
 
 @dataclass(frozen=True)
@@ -247,7 +276,7 @@ def _mean(values: np.ndarray) -> float:
 
 def _rmse_at(horizon: float) -> Callable[[EpisodeTrace, MetricParams], float]:
     def rmse(trace: EpisodeTrace, params: MetricParams) -> float:
-        errors = np.asarray(trace.prediction_errors, float)
+        errors = trace.scored_errors
         index = round(horizon / trace.prediction_dt) - 1
         if errors.shape[0] == 0 or index >= errors.shape[1]:
             return math.nan
@@ -344,6 +373,120 @@ register_metric(
     "Simulated time the ego spent off the road: frames after the reset at which it is on no lane, "
     "times the frame period.",
     "safety",
+)
+
+
+def _near_miss_frames(trace: EpisodeTrace, params: MetricParams) -> np.ndarray:
+    """``[pre-collision frames]`` bool: TTC < near_miss_ttc or time gap < near_miss_headway."""
+    window = trace.pre_collision
+    gap = np.asarray(trace.gap, float)[window]
+    closing = np.asarray(trace.closing_speed, float)[window]
+    speed = np.asarray(trace.speed, float)[window]
+    led = np.isfinite(gap)
+    bumper = np.where(led, np.maximum(np.nan_to_num(gap), 0.0), np.inf)
+    closing_in = led & np.isfinite(closing) & (closing > 0)
+    ttc_low = closing_in & (bumper < params.near_miss_ttc * np.where(closing_in, closing, 0.0))
+    headway_low = led & (speed > 0.1) & (bumper < params.near_miss_headway * speed)
+    return ttc_low | headway_low
+
+
+def _near_misses(trace: EpisodeTrace, params: MetricParams) -> int:
+    near = _near_miss_frames(trace, params)
+    return int(np.sum(near & ~np.concatenate([[False], near[:-1]])))
+
+
+def _near_misses_per_km(trace: EpisodeTrace, params: MetricParams) -> float:
+    position = np.asarray(trace.position, float)[trace.pre_collision]
+    distance = (
+        float(np.linalg.norm(np.diff(position, axis=0), axis=1).sum()) if len(position) > 1 else 0.0
+    )
+    if distance < 1.0:
+        return math.nan
+    return _near_misses(trace, params) / (distance / 1000.0)
+
+
+register_metric(
+    "near_misses",
+    lambda t, p: float(_near_misses(t, p)),
+    "1",
+    "Near-miss events over the pre-collision frames: maximal runs of frames in which the TTC to "
+    "the leader is below near_miss_ttc (1.5 s) or the time gap to it (bumper gap / ego speed, "
+    "ego faster than 0.1 m/s) is below near_miss_headway (0.5 s); an event counts where its run "
+    "starts. A collision is counted by collided, not here.",
+    "safety",
+)
+register_metric(
+    "near_misses_per_km",
+    _near_misses_per_km,
+    "1/km",
+    "near_misses per km of the distance driven in the pre-collision frames; NaN below 1 m.",
+    "safety",
+)
+
+# ---------------------------------------------------------------------- per-decision audit
+
+
+def _audited(trace: EpisodeTrace) -> int:
+    return int(np.size(trace.audit_true_safe))
+
+
+def _audit_rate(values: np.ndarray, trace: EpisodeTrace) -> float:
+    if not trace.auditable or _audited(trace) == 0:
+        return math.nan
+    return float(np.mean(values))
+
+
+register_metric(
+    "decisions_audited",
+    lambda t, p: float(_audited(t)) if t.auditable else math.nan,
+    "1",
+    "Decisions of an auditable agent (one that records them: scalenet_sim.evaluation.audit) "
+    "re-scored against the true futures of the vehicles it checked, read from the recorded "
+    "trajectories once its plan's last time had passed. Empty (NaN) for other agents.",
+    "audit",
+)
+register_metric(
+    "decisions_unaudited",
+    lambda t, p: float(t.decisions_unaudited) if t.auditable else math.nan,
+    "1",
+    "Decisions that could not be audited: their plans reach past the end of the episode (the "
+    "last 4 s), or the truth was no longer retained when they came due. NaN for agents that "
+    "are not auditable.",
+    "audit",
+)
+register_metric(
+    "false_safe_rate",
+    lambda t, p: _audit_rate(
+        np.asarray(t.audit_predicted_safe, bool) & ~np.asarray(t.audit_true_safe, bool), t
+    ),
+    "1",
+    "False-safe decisions over all audited decisions: the agent's own predictions called the "
+    "chosen plan safe, the true futures make it unsafe. The denominator is every audited "
+    "decision (not only those predicted safe), so it does not depend on the agent's own "
+    "verdicts and unsafe_decision_rate = false_safe_rate + the rate of knowingly unsafe choices. "
+    "NaN without audited decisions.",
+    "audit",
+)
+register_metric(
+    "unsafe_decision_rate",
+    lambda t, p: _audit_rate(~np.asarray(t.audit_true_safe, bool), t),
+    "1",
+    "Audited decisions whose chosen plan is unsafe under the true futures (whatever the "
+    "predictions said), over all audited decisions; NaN without audited decisions.",
+    "audit",
+)
+register_metric(
+    "mean_regret",
+    lambda t, p: (
+        _mean(np.asarray(t.audit_regret, float)[np.isfinite(t.audit_regret)])
+        if t.auditable and _audited(t)
+        else math.nan
+    ),
+    "1",
+    "Mean over the audited decisions of the regret: the chosen plan's cost under the true "
+    "futures minus the lowest true cost among the candidates (≥ 0; in the agent's cost units). "
+    "Decisions without a finite regret are left out; NaN without any.",
+    "audit",
 )
 
 # ---------------------------------------------------------------------- efficiency
@@ -469,22 +612,22 @@ for _h in RMSE_HORIZONS:
         "m",
         f"RMSE at +{_h} s of the predictions the agent was given: the square root of the mean "
         "squared distance between each predicted position and where that vehicle then was, over "
-        "every (observation, vehicle) whose vehicle stayed recorded for the next 4 s; NaN if none.",
+        "every (observation, vehicle) whose vehicle stayed recorded for the next 4 s and did not "
+        "crash by then (pred_scored_targets); NaN if none. Observations start after the env's "
+        "warm-up (warmup_s), so nothing of it is scored.",
         "prediction",
     )
 register_metric(
     "pred_ade",
-    lambda t, p: _mean(t.prediction_errors) if np.size(t.prediction_errors) else math.nan,
+    lambda t, p: _mean(t.scored_errors) if np.size(t.scored_errors) else math.nan,
     "m",
-    "Average displacement error: the mean distance over every scored prediction and every "
-    "horizon +0.5 … +4 s.",
+    "Average displacement error: the mean distance over every scored prediction (as for the "
+    "RMSE: crashed vehicles left out) and every horizon +0.5 … +4 s.",
     "prediction",
 )
 register_metric(
     "pred_fde",
-    lambda t, p: (
-        _mean(np.asarray(t.prediction_errors)[:, -1]) if np.size(t.prediction_errors) else math.nan
-    ),
+    lambda t, p: _mean(t.scored_errors[:, -1]) if np.size(t.scored_errors) else math.nan,
     "m",
     "Final displacement error: the mean distance at +4 s over every scored prediction.",
     "prediction",
@@ -493,7 +636,25 @@ register_metric(
     "pred_count",
     lambda t, p: float(np.shape(t.prediction_errors)[0]),
     "1",
-    "Number of scored predictions (observation, vehicle) in the episode.",
+    "Number of predictions (observation, vehicle) whose vehicle stayed recorded for the next "
+    "4 s: pred_scored_targets + pred_crashed_targets.",
+    "prediction",
+)
+register_metric(
+    "pred_scored_targets",
+    lambda t, p: float(np.shape(t.scored_errors)[0]),
+    "1",
+    "Number of (observation, vehicle) predictions that entered the RMSE, ADE and FDE: the "
+    "vehicle stayed recorded for the next 4 s and did not crash.",
+    "prediction",
+)
+register_metric(
+    "pred_crashed_targets",
+    lambda t, p: float(np.sum(np.asarray(t.prediction_crashed, bool))),
+    "1",
+    "Predictions left out of the scores because the predicted vehicle's crashed flag was set "
+    "at some time before the end of the prediction's 4 s horizon (a crashed vehicle stops dead: "
+    "a different regime).",
     "prediction",
 )
 register_metric(

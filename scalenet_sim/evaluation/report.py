@@ -10,7 +10,14 @@
 ``speed.png``        mean speed against density, bootstrap CI bands
 ``prediction_rmse.png``  RMSE at 4 s of the predictions given to the agent against density
 ``ttc.png``          distribution (ECDF) of the per-episode minimum TTC, per agent
+``frontier.csv``     areas between agent families' safety–efficiency frontiers, with CIs
+``frontier.png``     near misses per km against mean speed per family across its parameter
 ==================== ===================================================================
+
+``paired.csv`` carries the power analysis of every difference (the SD of the per-seed
+differences, the CI half-width, the seeds needed for a target half-width and their cost in
+core-hours: :func:`~scalenet_sim.evaluation.stats.paired_differences`); the frontier files exist
+when the sweep runs an agent over keyword-argument values (``lattice-cv?time_gap=1.0``, …).
 
 The x axis of the density plots is the requested ``vehicles_density``; a sweep without a density
 axis is drawn against the measured density (veh/km/lane) instead.
@@ -30,14 +37,28 @@ from typing import Any
 import numpy as np
 
 from scalenet_sim.evaluation.metrics import METRICS
-from scalenet_sim.evaluation.stats import paired_differences, summarize
+from scalenet_sim.evaluation.stats import (
+    frontier_areas,
+    frontier_points,
+    paired_differences,
+    summarize,
+)
 from scalenet_sim.evaluation.store import parse_row, read_valid_episodes
 
-__all__ = ["TABLE_METRICS", "format_ci", "read_summary", "summary_table", "write_report"]
+__all__ = [
+    "TABLE_METRICS",
+    "format_ci",
+    "power_targets",
+    "read_summary",
+    "summary_table",
+    "write_report",
+]
 
 #: The metrics of the report's main table and of the CLI's summary.
 TABLE_METRICS = (
     "collided",
+    "near_misses_per_km",
+    "false_safe_rate",
     "mean_speed",
     "min_ttc",
     "min_headway",
@@ -47,7 +68,16 @@ TABLE_METRICS = (
     "pred_rmse_4s",
     "measured_density",
 )
-_PAIRED_METRICS = ("collided", "mean_speed", "min_ttc", "jerk_rms", "pred_rmse_4s")
+_PAIRED_METRICS = (
+    "collided",
+    "near_misses_per_km",
+    "false_safe_rate",
+    "unsafe_decision_rate",
+    "mean_speed",
+    "min_ttc",
+    "jerk_rms",
+    "pred_rmse_4s",
+)
 
 
 def format_ci(mean: float, low: float, high: float, digits: int = 2) -> str:
@@ -212,6 +242,81 @@ def _plots(
     }  # fmt: skip
 
 
+def _plot_frontier(rows: Sequence[dict[str, Any]], path: Path) -> Path | None:
+    """Near misses per km against mean speed: a line per agent family, a panel per cell."""
+    frontiers = frontier_points(rows)
+    if not frontiers:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from scalenet_sim.evaluation.config import parse_agent_spec
+
+    cells = list(dict.fromkeys((env, density) for env, density, _ in frontiers))
+    fig, axes = plt.subplots(1, len(cells), figsize=(5.2 * len(cells), 4.0), squeeze=False)
+    for ax, (env, density) in zip(axes[0], cells, strict=True):
+        for (e, d, family), specs in frontiers.items():
+            if (e, d) != (env, density):
+                continue
+            points = []
+            for spec, by_seed in specs.items():
+                xs = np.array([p["x"] for p in by_seed.values()], float)
+                ys = np.array([p["y"] for p in by_seed.values()], float)
+                label = "&".join(f"{k}={v}" for k, v in parse_agent_spec(spec)[1].items())
+                points.append((np.nanmean(xs), np.nanmean(ys), label))
+            points.sort()
+            x, y = (np.array([p[i] for p in points], float) for i in (0, 1))
+            (line,) = ax.plot(x, y, marker="o", label=family)
+            for px, py, label in points:
+                ax.annotate(label, (px, py), fontsize=6, color=line.get_color(),
+                            xytext=(3, 3), textcoords="offset points")  # fmt: skip
+        ax.set_title(f"{env}, density {density or 'own'}")
+        ax.set_xlabel("mean speed [m/s]")
+        ax.set_ylabel("near misses per km")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle("Safety–efficiency frontiers (means over the episodes of each parameter value)",
+                 fontsize=10)  # fmt: skip
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _frontier_lines(areas: Sequence[dict[str, Any]], written: dict[str, Path]) -> list[str]:
+    """The frontier plot and the areas between every two families' frontiers."""
+    if not areas and "frontier.png" not in written:
+        return []
+    lines = [
+        "## Safety–efficiency frontiers",
+        "",
+        "Each agent family (one agent name swept over a parameter, `NAME?KEY=VALUE`) is a curve "
+        "of near misses per km against mean speed across its parameter values. The area "
+        "between two families' curves is ∫ (B − A) d(speed) over the speed range both cover "
+        "(negative: B has fewer near misses at the same speed), with a 95 % paired bootstrap "
+        "CI over seeds; `mean gap` is the area over that range's width.",
+        "",
+    ]
+    if "frontier.png" in written:
+        lines += ["![frontier.png](frontier.png)", ""]
+    if areas:
+        lines += [
+            "| env | density | A | B | n | area [95 % CI] | speed range [m/s] | mean gap [1/km] |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        for r in areas:
+            interval = format_ci(r["area"], r["ci_low"], r["ci_high"])
+            lines.append(
+                f"| {r['env']} | {r['density'] or 'own'} | {r['family_a']} | {r['family_b']} | "
+                f"{r['n']} | {interval} | {_number_text(r['x_low'])}–{_number_text(r['x_high'])} "
+                f"| {_number_text(r['mean_gap'], 3)} |"
+            )
+        lines.append("")
+    return lines
+
+
 def _metric_table() -> str:
     lines = ["| metric | unit | group | definition |", "|---|---|---|---|"]
     for metric in METRICS.values():
@@ -241,12 +346,17 @@ def write_report(directory: str | os.PathLike[str]) -> dict[str, Path]:
     config = saved.get("config", {})
     seed = int(config.get("seed", 0))
     summary = summarize(rows, seed=seed)
-    paired = paired_differences(rows, seed=seed)
+    paired = paired_differences(rows, seed=seed, power=power_targets(config))
     written = _write_tables(folder, summary, paired)
+    areas = frontier_areas(rows, seed=seed)
+    if areas:
+        _write_csv(folder / "frontier.csv", areas, _FRONTIER_COLUMNS)
+        written["frontier.csv"] = folder / "frontier.csv"
     plotting = importlib.util.find_spec("matplotlib") is not None  # the tables need no plots
     plots: dict[str, Path | None] = {}
     if plotting:
         plots = _plots(folder, summary, rows, float(config.get("time_cap", 10.0)))
+        plots["frontier.png"] = _plot_frontier(rows, folder / "frontier.png")
     written.update({k: v for k, v in plots.items() if v is not None})
 
     failed = [r for r in rows if r.get("status") != "ok"]
@@ -256,6 +366,7 @@ def write_report(directory: str | os.PathLike[str]) -> dict[str, Path]:
         "",
         *_failed_lines(failed),
         *_paired_lines(paired),
+        *_frontier_lines(areas, written),
         *_plot_lines(folder, written, plotting),
         "",
         "## Metric definitions",
@@ -299,7 +410,26 @@ _SUMMARY_COLUMNS = (
 )  # fmt: skip
 _PAIRED_COLUMNS = (
     "env", "density", "agent_a", "agent_b", "metric", "n", "mean_diff", "ci_low", "ci_high",
+    "sd", "half_width", "target_width", "n_needed", "wall_s_per_pair", "core_hours_needed",
 )  # fmt: skip
+
+
+_FRONTIER_COLUMNS = (
+    "env", "density", "family_a", "family_b", "n", "area", "ci_low", "ci_high", "x_low", "x_high",
+    "mean_gap",
+)  # fmt: skip
+
+
+def power_targets(config: dict[str, Any]) -> dict[str, Any]:
+    """The power analysis's targets from a sweep's config dict.
+
+    Their defaults where it has none (a config.json written before they existed).
+    """
+    return {
+        "width": float(config.get("power_width", 0.05)),
+        "widths": dict(config.get("power_widths") or {}),
+        "relative": float(config.get("power_relative", 0.1)),
+    }
 
 
 def _write_tables(
@@ -361,22 +491,39 @@ def _failed_lines(failed: Sequence[dict[str, Any]], shown: int = 50) -> list[str
     return lines
 
 
+def _number_text(value: float, digits: int = 2) -> str:
+    return f"{value:.{digits}f}" if value is not None and math.isfinite(value) else "–"
+
+
 def _paired_lines(paired: Sequence[dict[str, Any]]) -> list[str]:
-    """A table of the paired differences of the :data:`_PAIRED_METRICS`."""
+    """A table of the paired differences of the :data:`_PAIRED_METRICS`, with their power."""
     shown = [p for p in paired if p["metric"] in _PAIRED_METRICS]
     if not shown:
         return []
     lines = [
-        "## Paired differences (B − A, same seeds)",
+        "## Paired differences (B − A, same seeds) and power",
         "",
-        "| env | density | A | B | metric | n | B − A [95 % CI] |",
-        "|---|---|---|---|---|---|---|",
+        "`sd`: standard deviation of the per-seed differences; `±` the half-width of the 95 % CI "
+        "now; `target ±` the half-width wanted (the sweep's `power_width` for rates and "
+        "fractions, `power_widths` per metric, else `power_relative` × A's mean); `seeds "
+        "needed` ⌈(1.96 · sd / target)²⌉ paired seeds, each run by both agents; `core-hours` "
+        "that many seeds × the measured wall time of A's and B's episodes (wall_s). – where "
+        "no variation was observed (sd 0: no estimate) or no target applies.",
+        "",
+        "| env | density | A | B | metric | n | B − A [95 % CI] | sd | ± | target ± "
+        "| seeds needed | core-hours |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for p in shown:
         interval = format_ci(p["mean_diff"], p["ci_low"], p["ci_high"])
+        needed = p.get("n_needed", math.nan)
         lines.append(
             f"| {p['env']} | {p['density'] or 'own'} | {p['agent_a']} | {p['agent_b']} | "
-            f"{p['metric']} | {p['n']} | {interval} |"
+            f"{p['metric']} | {p['n']} | {interval} | {_number_text(p.get('sd', math.nan), 3)} "
+            f"| {_number_text(p.get('half_width', math.nan), 3)} "
+            f"| {_number_text(p.get('target_width', math.nan), 3)} "
+            f"| {_number_text(needed, 0)} "
+            f"| {_number_text(p.get('core_hours_needed', math.nan), 1)} |"
         )
     lines.append("")
     return lines

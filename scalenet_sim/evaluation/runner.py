@@ -100,14 +100,21 @@ class SweepResults:
 def check_agents(names: Iterable[str]) -> None:
     """Every agent is registered or a ``module:attr`` whose module can be found.
 
+    And every agent given keyword arguments (``NAME?KEY=VALUE``) can be built with them.
+
     Raises:
-        ValueError: naming the unknown agents and listing the registered ones.
+        ValueError: naming the unknown agents and listing the registered ones, or naming the
+            agent and the parameter its factory refuses.
     """
     import agents
+    from scalenet_sim.evaluation.config import parse_agent_spec
+    from scalenet_sim.evaluation.episode import load_agent
 
     registered = agents.agent_names()
     unknown = []
-    for name in names:
+    with_kwargs = []
+    for spec in names:
+        name, kwargs = parse_agent_spec(spec)
         if ":" in name:
             module = name.partition(":")[0]
             try:
@@ -116,13 +123,19 @@ def check_agents(names: Iterable[str]) -> None:
                 found = False
             if not found:
                 unknown.append(name)
+                continue
         elif name not in registered:
             unknown.append(name)
+            continue
+        if kwargs:
+            with_kwargs.append(spec)
     if unknown:
         raise ValueError(
             f"no agent named {', '.join(map(repr, unknown))}; registered agents: "
             f"{', '.join(registered)} (or give a module:attr factory)"
         )
+    for spec in with_kwargs:  # built once here, so that a misspelt parameter fails no episode
+        load_agent(spec)
 
 
 def _refuse_foreign(out: Path) -> None:
@@ -178,8 +191,51 @@ def _prepare_out(out: Path, config: SweepConfig) -> None:
 # ---------------------------------------------------------------------- rows
 
 
-def outcome_row(outcome: EpisodeOutcome, config: SweepConfig) -> dict[str, Any]:
-    """The ``episodes.csv`` row of one outcome; metrics computed here (a failure fails the row)."""
+def git_commit(path: str | os.PathLike[str] | None = None) -> str:
+    """The commit of the git checkout that holds this package, ``-dirty`` if changed; or ``""``.
+
+    ``git rev-parse HEAD`` in the package's folder, with ``-dirty`` appended when tracked files
+    differ from it (``git status --porcelain --untracked-files=no``). ``""`` when the package
+    is not a tracked file of a git checkout (an installed wheel, even one inside another
+    repository's virtual environment), when git is missing, or when it fails: never raises.
+
+    Args:
+        path: the folder to ask (default: the ``scalenet_sim`` package's).
+    """
+    import subprocess
+
+    folder = Path(path) if path is not None else Path(__file__).resolve().parents[1]
+
+    def git(*args: str) -> str | None:
+        try:
+            done = subprocess.run(
+                ["git", "-C", str(folder), *args],
+                capture_output=True,
+                text=True,
+                timeout=10,
+                check=False,
+            )
+        except (OSError, subprocess.SubprocessError):
+            return None
+        return done.stdout.strip() if done.returncode == 0 else None
+
+    if path is None and git("ls-files", "--error-unmatch", "__init__.py") is None:
+        return ""  # not a tracked package: the repository around it is not its source
+    commit = git("rev-parse", "HEAD")
+    if not commit:
+        return ""
+    status = git("status", "--porcelain", "--untracked-files=no")
+    return commit + ("-dirty" if status else "")
+
+
+def outcome_row(outcome: EpisodeOutcome, config: SweepConfig, commit: str = "") -> dict[str, Any]:
+    """The ``episodes.csv`` row of one outcome; metrics computed here (a failure fails the row).
+
+    Args:
+        outcome: what the worker returned.
+        config: the sweep (its metric thresholds).
+        commit: the ``git_commit`` column (:func:`git_commit` at the sweep's start).
+    """
     task = outcome.task
     row: dict[str, Any] = {
         "env": task.env,
@@ -187,6 +243,7 @@ def outcome_row(outcome: EpisodeOutcome, config: SweepConfig) -> dict[str, Any]:
         "density": density_key(task.density),
         "episode": task.episode,
         **outcome.fields,
+        "git_commit": commit,
         "status": outcome.status,
         "wall_s": outcome.wall_s,
         "error": outcome.error,
@@ -362,7 +419,7 @@ def run_sweep(
             store, rows = _open_out(closing, out_path, config, tasks, columns, retry_failed)
         todo = [t for t in tasks if t.key not in rows]
         bar = _progress(len(tasks), len(tasks) - len(todo), config.name, progress)
-        handle = _recorder(config, rows, store, out_path, bar)
+        handle = _recorder(config, rows, store, out_path, bar, git_commit())
         try:
             if todo:
                 if backend == "ray":
@@ -426,11 +483,12 @@ def _recorder(
     store: EpisodeStore | None,
     out: Path | None,
     bar: Any,
+    commit: str = "",
 ) -> Callable[[EpisodeOutcome], None]:
     """What is done with each outcome as it arrives: its row appended and kept, its video saved."""
 
     def handle(outcome: EpisodeOutcome) -> None:
-        row = outcome_row(outcome, config)
+        row = outcome_row(outcome, config, commit)
         if store is not None:
             store.append(row)
             if outcome.video is not None and out is not None:

@@ -40,6 +40,7 @@ __all__ = [
     "check_row",
     "episode_columns",
     "escape",
+    "header_mismatch",
     "parse_row",
     "read_episodes",
     "read_numbered_episodes",
@@ -56,10 +57,12 @@ FIELD_COLUMNS = (
     "seed",
     "status",
     "predictor",
+    "traffic",
     "vehicles_count",
     "vehicles_density",
     "policy_frequency",
     "config_hash",
+    "git_commit",
     "scalenet_sim_version",
     "highway_env_version",
     "gymnasium_version",
@@ -79,6 +82,25 @@ def episode_columns(metrics: Iterable[str] | None = None) -> list[str]:
     """The header of ``episodes.csv``: key, fields, every registered metric, wall time, error."""
     names = list(METRICS) if metrics is None else list(metrics)
     return [*KEY_COLUMNS, *FIELD_COLUMNS, *names, *_TAIL_COLUMNS]
+
+
+def header_mismatch(path: Path, header: Sequence[str], columns: Sequence[str]) -> str:
+    """Why a sweep cannot resume into ``path``, whose header is not the columns it writes.
+
+    Resuming into such a file is refused rather than migrated: its rows were computed by
+    another version of the evaluator (columns added since may come with changed definitions,
+    e.g. the prediction scores that now leave crashed vehicles out), so mixing them with new
+    rows would compare different things under one name.
+    """
+    missing = [c for c in columns if c not in header]
+    extra = [c for c in header if c not in columns]
+    return (
+        f"{path} was written by another version of the evaluator: its header has other columns "
+        f"than this sweep writes (missing {missing}, extra {extra}). Its rows are not mixed with "
+        f"new ones: run the sweep into a new --out folder (the episodes are the same: seeds "
+        f"depend only on the sweep config), or move {path.name} aside to rerun every episode "
+        f"there; `scalenet-sim report {path.parent}` still rebuilds the old folder's report."
+    )
 
 
 def _is_numeric(column: str) -> bool:
@@ -350,13 +372,7 @@ class EpisodeStore:
             with self.path.open(encoding="utf-8", newline="") as handle:
                 header = next(csv.reader(handle), None)
             if header is not None and header != self.columns:
-                missing = [c for c in self.columns if c not in header]
-                extra = [c for c in header if c not in self.columns]
-                raise ValueError(
-                    f"{self.path} has other columns than this sweep writes (missing {missing}, "
-                    f"extra {extra}): the metrics registered changed since it was written; "
-                    "use another output folder"
-                )
+                raise ValueError(header_mismatch(self.path, header, self.columns))
             numbered = read_numbered_episodes(self.path, self.escaped)
             sound, rejected = validate_rows(numbered, belongs)
             if rejected:
