@@ -16,6 +16,7 @@ from agents.base import (
     load,
     register_agent,
 )
+from agents.lattice import LatticeConfig, TrajectoryPlanner
 from agents.rule import IDMAgent, PlannerConfig, PredictivePlanner
 from agents.simple import ConstantAgent, RandomAgent
 
@@ -36,6 +37,10 @@ for _predictor in ("cv", "vlstm", "cslstm", "scalenet", "oracle"):
         f"planner-{_predictor}",
         lambda _p=_predictor, **kwargs: PredictivePlanner(predictor=_p, **kwargs),
     )
+    register_agent(
+        f"lattice-{_predictor}",
+        lambda _p=_predictor, **kwargs: TrajectoryPlanner(predictor=_p, **kwargs),
+    )
 
 __all__ = [
     "AGENT_ENV_CONFIG",
@@ -44,9 +49,11 @@ __all__ = [
     "BaseAgent",
     "ConstantAgent",
     "IDMAgent",
+    "LatticeConfig",
     "PlannerConfig",
     "PredictivePlanner",
     "RandomAgent",
+    "TrajectoryPlanner",
     "agent_names",
     "load",
     "register_agent",

@@ -68,22 +68,46 @@ class IDMAgent(BaseAgent):
     At each step an ``IDMVehicle`` stand-in is created at the ego's state and evaluated in the ego's
     place on the road (the ego is swapped out of ``road.vehicles`` for the call, then back). Its
     MOBIL decision becomes ``LANE_LEFT`` / ``LANE_RIGHT``; otherwise its IDM acceleration ``a`` sets
-    the desired speed ``v + a·T`` (T = one policy period), and the agent moves the cruise set-point
-    towards it (``FASTER`` / ``SLOWER`` / ``IDLE``). A commanded deceleration harder than
+    the desired speed ``v + a·τ`` with the look-ahead ``τ = max(lookahead, T)`` (T = one policy
+    period), and the agent moves the cruise set-point towards it (``FASTER`` / ``SLOWER`` /
+    ``IDLE``: the set-point nearest the desired speed). A commanded deceleration harder than
     ``brake_threshold`` takes precedence over a lane change.
+
+    Why a look-ahead and not one policy period: with set-points 5 m/s apart, ``v + a·T`` only
+    reaches the next set-point when ``a·T > 2.5 m/s``; on a free road IDM's ``a`` at 25 m/s
+    (target 30) is ≈ 1.5 m/s², so at 1 Hz the ego stayed at 25 m/s and at 2 Hz at 15 m/s. With
+    τ = 2 s the choice no longer depends on the policy frequency: the set-point moves up whenever
+    IDM would gain more than half a set-point spacing within 2 s (up to the top set-point on a
+    free road), and down as soon as IDM brakes harder than 1.25 m/s² (more responsive braking
+    than before at 1 Hz, where it took 2.5 m/s²).
 
     Args:
         desired_speed: IDM's target speed [m/s]; None takes the top meta-action set-point.
         brake_threshold: [m/s²] deceleration that pre-empts a lane change.
+        lookahead: [s] the look-ahead τ of the desired speed (at least one policy period).
     """
 
     name = "idm"
     predictor = None
 
-    def __init__(self, desired_speed: float | None = None, brake_threshold: float = 3.0) -> None:
+    def __init__(
+        self,
+        desired_speed: float | None = None,
+        brake_threshold: float = 3.0,
+        lookahead: float = 2.0,
+    ) -> None:
         super().__init__()
+        if (
+            isinstance(lookahead, bool)
+            or not isinstance(lookahead, int | float)
+            or not (0.0 <= lookahead < float("inf"))
+        ):
+            raise ValueError(
+                f"IDMAgent lookahead must be a number of seconds >= 0; got {lookahead!r}"
+            )
         self.desired_speed = desired_speed
         self.brake_threshold = float(brake_threshold)
+        self.lookahead = float(lookahead)
         self._index: dict[str, int] = {}
 
     def attach(self, env: gym.Env) -> None:
@@ -112,7 +136,7 @@ class IDMAgent(BaseAgent):
             if label in idx and idx[label] in base.action_type.get_available_actions():
                 return idx[label]
         ego = base.vehicle
-        period = 1.0 / base.config["policy_frequency"]
+        period = max(1.0 / base.config["policy_frequency"], self.lookahead)
         desired = max(float(ego.speed) + acceleration * period, 0.0)
         return _speed_action(
             np.asarray(ego.target_speeds, float),
