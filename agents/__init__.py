@@ -39,7 +39,7 @@ for _predictor in ("cv", "vlstm", "cslstm", "scalenet", "oracle"):
     )
     register_agent(
         f"lattice-{_predictor}",
-        lambda _p=_predictor, **kwargs: TrajectoryPlanner(predictor=_p, **kwargs),
+        lambda _p=_predictor, **kwargs: TrajectoryPlanner.from_params(_p, **kwargs),
     )
 
 __all__ = [

@@ -468,6 +468,32 @@ class TrajectoryPlanner(BaseAgent):
         self._committed_accel = 0.0
         self.last_choice: dict[str, Any] = {}
 
+    @classmethod
+    def from_params(
+        cls, predictor: str | None = "scalenet", config: LatticeConfig | None = None, **params: Any
+    ) -> TrajectoryPlanner:
+        """A planner whose :class:`LatticeConfig` fields ``params`` replace the defaults.
+
+        What a sweep's agent spec passes (``lattice-cv?time_gap=1.0``: the safety–efficiency
+        frontier over one parameter).
+
+        Raises:
+            ValueError: a parameter that is not a field of :class:`LatticeConfig`.
+        """
+        if params:
+            names = {f.name for f in dataclasses.fields(LatticeConfig)}
+            unknown = sorted(set(params) - names)
+            if unknown:
+                raise ValueError(
+                    f"lattice planner: unknown parameter(s) {', '.join(map(repr, unknown))}; "
+                    f"the parameters are the fields of LatticeConfig: {', '.join(sorted(names))}"
+                )
+            for key in ("accelerations", "rmse"):
+                if isinstance(params.get(key), list):
+                    params[key] = tuple(params[key])
+            config = dataclasses.replace(config or LatticeConfig(), **params)
+        return cls(predictor=predictor, config=config)
+
     # ------------------------------------------------------------------ protocol
 
     def attach(self, env: gym.Env) -> None:

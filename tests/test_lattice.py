@@ -311,3 +311,14 @@ def test_idm_reaches_the_top_set_point_on_a_free_road(frequency: int) -> None:
         assert not terminated
     assert top >= 29.0, (frequency, top)
     env.close()
+
+
+def test_lattice_agents_take_config_fields_as_parameters():
+    agent = agents.load("lattice-cv", time_gap=0.8, comfort_brake=3.0)
+    assert agent.config.time_gap == 0.8 and agent.config.comfort_brake == 3.0
+    assert agent.config.emergency_brake == LatticeConfig().emergency_brake
+    assert agent.predictor == "cv"
+    with pytest.raises(ValueError, match=r"unknown parameter.*'time_gapp'.*time_gap"):
+        agents.load("lattice-scalenet", time_gapp=1.0)
+    with pytest.raises(ValueError, match="time_gap must be > 0"):
+        agents.load("lattice-oracle", time_gap=0.0)
