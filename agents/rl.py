@@ -9,14 +9,32 @@ The pieces live in modules of their own, and this module re-exports their public
   never executes code), spaces as JSON, :func:`convert_sb3_zip`;
 - :mod:`agents.resume` — resume checkpoints, unpickled only when this user's training signed them.
 
-Here: :func:`train_agent` (and :func:`finalize_agent` for a run stopped early), the training
-curve (:func:`training_curve`, :func:`plot_training_curve`) and :class:`SB3Agent`, a trained
-policy as an :class:`agents.Agent`.
+Here: :func:`train_agent` (and :func:`finalize_agent` for a run stopped early), the learning
+curves (:func:`training_curve`, :func:`plot_training_curve`, :func:`plot_curve`) and
+:class:`SB3Agent`, a trained policy as an :class:`agents.Agent`.
+
+The training envs (:func:`training_envs`) are ``n_envs`` copies of ``config.env_id``
+(``DummyVecEnv`` for one, ``SubprocVecEnv`` for more). Where the predictions run is
+:attr:`TrainAgentConfig.prediction`:
+
+``batched``   every env defers its prediction and :class:`envs.vector.ScaleNetVecEnv` predicts
+              for all of them in one pass in the main process (workers never run the predictor);
+``per-env``   each env predicts for itself (``batched_prediction=False``, the path before
+              batching; and the oracle, which simulates each env ahead);
+``none``      ``kinematics`` and ``graph`` on the batched path: no predictor runs,
+              ``predictions`` stay 0 with ``prediction_mask`` False.
+
+Subprocess workers run torch on one thread. Every ``eval_freq`` steps the policy plays the same
+``eval_episodes`` seeded episodes of ``env_id`` (``eval_seed + k``): ``curve.csv`` (steps, mean
+return, collision rate, mean speed, wall time) and ``curve.png``; the best evaluation is kept as an
+agent in ``best/``, the final model in the run folder, each recipe saying which it is
+(``"checkpoint": "best" | "final"``).
 """
 
 from __future__ import annotations
 
 import copy
+import csv
 import dataclasses
 import functools
 import io
@@ -24,6 +42,7 @@ import json
 import os
 import platform
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -63,12 +82,14 @@ from agents.resume import STATE_DIR_ENV as STATE_DIR_ENV
 from agents.rl_config import ALGOS as ALGOS
 from agents.rl_config import (
     OBS_KINDS,
-    TRAIN_ENV_ID,
+    SHIPPED_AGENTS,
     TrainAgentConfig,
     algo_class,
+    algorithm_arguments,
     hyperparameters,
     policy_kwargs,
 )
+from agents.rl_config import TRAIN_ENV_ID as TRAIN_ENV_ID
 
 __all__ = [
     "AGENT_FORMAT",
@@ -95,21 +116,82 @@ __all__ = [
 
 # The ``X as X`` imports above (ALGOS, CHECKPOINT_RECORD, RESUME_FORMAT, …) keep names this module
 # had before it was split importable from it; __all__ is the documented interface.
+# SHIPPED_AGENTS (the agents shipped with the package) lives in agents.rl_config.
 
-#: The agents shipped with the package, one directory each (``agents/checkpoints/<name>``).
-SHIPPED_AGENTS = Path(__file__).resolve().parent / "checkpoints"
+#: Columns of ``curve.csv``: one row per evaluation.
+CURVE_COLUMNS = ("steps", "mean_return", "collision_rate", "mean_speed", "wall_s", "eval_s")
+CURVE_FILE = "curve.csv"
+
+
+class _WithoutPredictions(gym.Wrapper):
+    """An env whose observation reads no predictions: its predictor never runs.
+
+    The :class:`envs.ScaleNetObservation` inside defers its prediction and nothing fills it in,
+    so ``predictions`` stay 0 and ``prediction_mask`` False — the spec's empty arrays, what a
+    slot without a prediction is — and the pending scene is dropped from ``info``.
+    """
+
+    def __init__(self, env: gym.Env) -> None:
+        from envs.wrapper import find_wrapper
+
+        super().__init__(env)
+        find_wrapper(env).defer_predictions(True)
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict]:
+        """Reset; the observation without predictions."""
+        from envs.wrapper import PENDING
+
+        obs, info = self.env.reset(**kwargs)
+        info.pop(PENDING, None)
+        return obs, info
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict]:
+        """Step; the observation without predictions."""
+        from envs.wrapper import PENDING
+
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        info.pop(PENDING, None)
+        return obs, reward, terminated, truncated, info
 
 
 def _make_env(
-    kwargs: dict[str, Any], seed: int, monitor_file: str | None = None, append: bool = False
+    env_id: str,
+    kwargs: dict[str, Any],
+    seed: int,
+    monitor_file: str | None = None,
+    append: bool = False,
+    prediction: str = "per-env",
+    worker: bool = False,
+    monitor: bool = True,
 ) -> gym.Env:
-    """A training env (top-level, so ``SubprocVecEnv`` can pickle it under spawn)."""
-    from stable_baselines3.common.monitor import Monitor
+    """A training env (top-level, so ``SubprocVecEnv`` can pickle it under spawn).
 
+    Args:
+        env_id: the registered id.
+        kwargs: its ``gym.make`` keyword arguments.
+        seed: of the first reset and of the action space.
+        monitor_file: Monitor's log (None: not written).
+        append: a resumed run: append to the Monitor log.
+        prediction: ``batched`` (deferred, for :class:`envs.vector.ScaleNetVecEnv`),
+            ``per-env`` or ``none`` (see :attr:`TrainAgentConfig.prediction`).
+        worker: made in a subprocess: torch on one thread (it shares the cores with the others).
+        monitor: wrap in SB3's Monitor.
+    """
     import scalenet_sim  # noqa: F401  (registers the ids in a spawned worker)
 
-    env = gym.make(TRAIN_ENV_ID, **kwargs)
-    env = Monitor(env, monitor_file, override_existing=not append)
+    if worker:
+        torch.set_num_threads(1)
+    env = gym.make(env_id, **kwargs)
+    if prediction == "none":
+        env = _WithoutPredictions(env)
+    elif prediction == "batched":
+        from envs.wrapper import find_wrapper
+
+        find_wrapper(env).defer_predictions(True)  # before the first reset: no pass here
+    if monitor:
+        from stable_baselines3.common.monitor import Monitor
+
+        env = Monitor(env, monitor_file, override_existing=not append)
     env.reset(seed=seed)
     env.action_space.seed(seed)
     return env
@@ -128,35 +210,173 @@ def _make_model(config: TrainAgentConfig, env: Any, tensorboard: str | None) -> 
     )
 
 
-def _checkpoint_callback(path: Path, every: int, wall: Any) -> Any:
+def evaluate_episodes(model: Any, env: gym.Env, seeds: Sequence[int]) -> dict[str, float]:
+    """Play one deterministic episode per seed: mean return, collision rate, mean speed.
+
+    Args:
+        model: the SB3 model.
+        env: a single (not vectorised) env of the training observation.
+        seeds: the reset seed of each episode.
+
+    Returns:
+        ``mean_return`` (episode return, averaged), ``collision_rate`` (the fraction of episodes
+        that ended with the ego crashed), ``mean_speed`` [m/s] (the ego's speed over each
+        episode's steps, averaged over episodes) and ``episodes``.
+    """
+    returns, crashes, speeds = [], [], []
+    for seed in seeds:
+        obs, info = env.reset(seed=int(seed))
+        total, crashed, episode_speeds = 0.0, False, []
+        done = False
+        while not done:
+            action, _ = model.predict(obs, deterministic=True)
+            obs, reward, terminated, truncated, info = env.step(int(np.asarray(action).item()))
+            total += float(reward)
+            crashed = crashed or bool(info.get("crashed", False))
+            if "speed" in info:
+                episode_speeds.append(float(info["speed"]))
+            done = terminated or truncated
+        returns.append(total)
+        crashes.append(crashed)
+        speeds.append(float(np.mean(episode_speeds)) if episode_speeds else float("nan"))
+    return {
+        "mean_return": float(np.mean(returns)),
+        "collision_rate": float(np.mean(crashes)),
+        "mean_speed": float(np.mean(speeds)),
+        "episodes": len(returns),
+    }
+
+
+def _better(row: dict[str, float], best: dict[str, Any] | None) -> bool:
+    """A higher mean return, or the same with fewer collisions."""
+    if best is None:
+        return True
+    key = (row["mean_return"], -row.get("collision_rate", 0.0))
+    return key > (best["mean_return"], -best.get("collision_rate", 0.0))
+
+
+def read_curve(out: str | os.PathLike) -> list[dict[str, float]]:
+    """The rows of ``out/curve.csv`` (none if it does not exist)."""
+    path = Path(out) / CURVE_FILE
+    if not path.exists():
+        return []
+    with path.open(newline="") as handle:
+        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(handle)]
+
+
+def _write_curve(out: Path, rows: list[dict[str, float]]) -> None:
+    tmp = out / (CURVE_FILE + ".tmp")
+    with tmp.open("w", newline="") as handle:
+        writer = csv.DictWriter(handle, CURVE_COLUMNS, extrasaction="ignore")
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: round(row[k], 6) for k in CURVE_COLUMNS})
+    os.replace(tmp, out / CURVE_FILE)
+
+
+class _Evaluations:
+    """The run's evaluations: the curve so far, the best, and what evaluating costs.
+
+    Args:
+        config: the run.
+        env: the evaluation env (single, the training observation).
+        out: the run folder.
+        wall: the run's wall time so far [s] (a callable).
+        steps: the timesteps the model starts from (a resumed run: later rows are dropped, the
+            checkpoint they would have matched was not written).
+    """
+
+    def __init__(
+        self, config: TrainAgentConfig, env: gym.Env, out: Path, wall: Any, steps: int
+    ) -> None:
+        self.config, self.env, self.out, self.wall = config, env, out, wall
+        self.seeds = [config.eval_seed + k for k in range(config.eval_episodes)]
+        self.rows = [row for row in read_curve(out) if row["steps"] <= steps]
+        _write_curve(out, self.rows)
+        self.best: dict[str, Any] | None = None
+        for row in self.rows:
+            if _better(row, self.best):
+                self.best = _best_record(row)
+        if self.best is None:
+            self.best = _legacy_best(out, steps)
+
+    def __call__(self, model: Any) -> bool:
+        """Evaluate ``model`` now, append the row; True if it is the best so far."""
+        started = time.perf_counter()
+        row: dict[str, Any] = {
+            "steps": int(model.num_timesteps),
+            **evaluate_episodes(model, self.env, self.seeds),
+        }
+        row["eval_s"] = time.perf_counter() - started
+        row["wall_s"] = self.wall()
+        self.rows.append(row)
+        _write_curve(self.out, self.rows)
+        if _better(row, self.best):
+            self.best = _best_record(row)
+            return True
+        return False
+
+    @property
+    def eval_s(self) -> float:
+        """Wall time spent evaluating, over the whole run [s]."""
+        return float(sum(row["eval_s"] for row in self.rows))
+
+    @property
+    def last_steps(self) -> int:
+        return int(self.rows[-1]["steps"]) if self.rows else -1
+
+
+def _best_record(row: dict[str, Any]) -> dict[str, Any]:
+    return {
+        "timesteps": int(row["steps"]),
+        "mean_return": float(row["mean_return"]),
+        "collision_rate": float(row["collision_rate"]),
+        "mean_speed": float(row["mean_speed"]),
+        # the name the recipe's "best" field had when SB3's EvalCallback chose it
+        "mean_reward": float(row["mean_return"]),
+    }
+
+
+def _legacy_best(out: Path, steps: int) -> dict[str, Any] | None:
+    """The best of a run started before ``curve.csv`` (SB3 EvalCallback's evaluations.npz)."""
+    history = out / "eval" / "evaluations.npz"
+    if not history.exists():
+        return None
+    data = np.load(history)
+    keep = data["timesteps"] <= steps
+    if not keep.any():
+        return None
+    means = data["results"][keep].mean(axis=1)
+    i = int(np.argmax(means))
+    return {"timesteps": int(data["timesteps"][keep][i]), "mean_return": float(means[i]),
+            "mean_reward": float(means[i])}  # fmt: skip
+
+
+def _evaluation_callback(
+    config: TrainAgentConfig, evaluations: _Evaluations, out: Path, wall: Any
+) -> Any:
+    """Every ``eval_freq`` steps: evaluate, keep a new best in ``out/best/``, checkpoint."""
     from stable_baselines3.common.callbacks import BaseCallback
 
-    class _Checkpoint(BaseCallback):
-        """Save the model (and DQN's replay buffer) every ``every`` calls, atomically."""
+    class _Evaluate(BaseCallback):
+        def _on_training_start(self) -> None:
+            done = int(self.model.num_timesteps)
+            self.next_at = (done // config.eval_freq + 1) * config.eval_freq
 
         def _on_step(self) -> bool:
-            if self.n_calls % every == 0:
-                save_checkpoint(self.model, path)
-                (path.parent / "wall_s.txt").write_text(f"{wall():.1f}")
+            if self.model.num_timesteps < self.next_at:
+                return True
+            while self.next_at <= self.model.num_timesteps:
+                self.next_at += config.eval_freq
+            if evaluations(self.model):
+                recipe = _recipe(config, self.model, wall(), evaluations, checkpoint="best")
+                save_agent(self.model, out / "best", recipe, overwrite=True)
+            # the checkpoint after the curve row: a resumed run drops rows past its checkpoint
+            save_checkpoint(self.model, out / CHECKPOINT_FILE)
+            (out / "wall_s.txt").write_text(f"{wall():.1f}")
             return True
 
-    return _Checkpoint()
-
-
-def _best_callback(directory: Path, recipe: Any) -> Any:
-    """Write the safe agent format to ``directory`` at every new best evaluation."""
-    from stable_baselines3.common.callbacks import BaseCallback
-
-    class _Best(BaseCallback):
-        def _on_step(self) -> bool:
-            best = {
-                "mean_reward": float(self.parent.best_mean_reward),
-                "timesteps": int(self.model.num_timesteps),
-            }
-            save_agent(self.model, directory, {**recipe(self.model), "best": best}, overwrite=True)
-            return True
-
-    return _Best()
+    return _Evaluate()
 
 
 def _finished_model(out: Path) -> Path | None:
@@ -168,18 +388,51 @@ def _finished_model(out: Path) -> Path | None:
 
 
 def _recipe(
-    config: TrainAgentConfig, model: Any, wall_s: float | None, **extra: Any
+    config: TrainAgentConfig,
+    model: Any,
+    wall_s: float | None,
+    evaluations: _Evaluations | None = None,
+    **extra: Any,
 ) -> dict[str, Any]:
-    return {
+    """The agent's provenance: the run, its env, every argument, its cost, its evaluations."""
+    steps = int(model.num_timesteps)
+    speed: dict[str, Any] = {"steps_per_s": None, "learn_steps_per_s": None}
+    if wall_s:
+        speed["steps_per_s"] = round(steps / wall_s, 2)
+        eval_s = evaluations.eval_s if evaluations is not None else 0.0
+        if wall_s > eval_s:
+            speed["learn_steps_per_s"] = round(steps / (wall_s - eval_s), 2)
+        speed["eval_s"] = round(eval_s, 1)
+    recipe = {
         "config": dataclasses.asdict(config),
-        "env_id": TRAIN_ENV_ID,
+        "env_id": config.env_id,
         "env_kwargs": config.env_kwargs(),
+        "prediction": config.prediction,
+        "algorithm_arguments": algorithm_arguments(
+            config, env=config.env_id, tensorboard_log="tensorboard"
+        ),
         "wall_s": None if wall_s is None else round(wall_s, 1),
-        "timesteps": int(model.num_timesteps),
+        "timesteps": steps,
+        **speed,
+    }
+    if evaluations is not None:
+        recipe["best"] = evaluations.best
+        recipe["curve"] = CURVE_FILE
+    return {
+        **recipe,
         **extra,
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cpus",
+        "load_average": _load_average(),
         "versions": _versions(),
     }
+
+
+def _load_average() -> list[float] | None:
+    """The 1, 5 and 15 minute load averages (None where the OS has none)."""
+    try:
+        return [round(v, 2) for v in os.getloadavg()]
+    except (AttributeError, OSError):  # pragma: no cover - Windows
+        return None
 
 
 def train_agent(
@@ -191,12 +444,24 @@ def train_agent(
 ) -> Path:
     """Train one agent; writes the agent (``policy.safetensors`` + ``config.json``), logs, curve.
 
-    ``out`` must not hold a finished model (nothing a user trained is overwritten). The best
-    evaluation so far is kept as an agent too, in ``out/best/``. The model is checkpointed to
-    ``out/checkpoint.zip`` (SB3's pickle, with ``checkpoint.json`` vouching for it) at every
-    evaluation; ``resume=True`` continues from it up to ``config.total_timesteps`` (the config must
-    be the one the run started with, except that ``total_timesteps`` may grow), after
-    :func:`verify_checkpoint` has proven that this user's training wrote it.
+    ``out`` must not hold a finished model (nothing a user trained is overwritten). Every
+    ``config.eval_freq`` steps, and at the end, the policy plays the same seeded evaluation
+    episodes: ``out/curve.csv`` and ``out/curve.png``; the best evaluation so far is kept as an
+    agent too, in ``out/best/``, the final model in ``out`` (each recipe's ``checkpoint`` says
+    which). The model is checkpointed to ``out/checkpoint.zip`` (SB3's pickle, with
+    ``checkpoint.json`` vouching for it) at every evaluation; ``resume=True`` continues from it up
+    to ``config.total_timesteps`` (the config must be the one the run started with, except that
+    ``total_timesteps`` may grow; a run recorded before a field existed keeps that field's old
+    value, :data:`agents.rl_config.LEGACY_FIELDS`), after :func:`verify_checkpoint` has proven
+    that this user's training wrote it.
+
+    Args:
+        config: the run.
+        out: the run folder.
+        progress: show SB3's progress bar.
+        vec_env: ``subproc`` (one process per env when ``n_envs`` > 1) or ``dummy`` (all in
+            this process).
+        resume: continue the run in ``out`` from its checkpoint.
 
     Returns:
         The agent directory, loadable with :class:`SB3Agent`.
@@ -205,51 +470,61 @@ def train_agent(
         FileExistsError: ``out`` holds a finished model, or an unfinished run without ``resume``.
         AgentFileError: on resume, a checkpoint that does not verify (nothing is unpickled).
     """
-    from stable_baselines3.common.callbacks import CallbackList
-
+    if vec_env not in ("subproc", "dummy"):
+        raise ValueError(f"vec_env must be 'subproc' or 'dummy'; got {vec_env!r}")
     out = Path(out)
     # before anything is written or any env started: refuse pickles this user did not write
-    trusted = _check_run_folder(out, config, resume)
+    trusted, config = _check_run_folder(out, config, resume)
     out.mkdir(parents=True, exist_ok=True)
     (out / "train_config.json").write_text(json.dumps(dataclasses.asdict(config), indent=2) + "\n")
     (out / "monitor").mkdir(exist_ok=True)
     # a resumed run appends to its Monitor logs
-    env, eval_env = _training_envs(config, out, vec_env, append=trusted is not None)
-    model = _make_model(config, env, str(out / "tensorboard"))
-    previous_wall = 0.0
-    if trusted is not None:
-        model, previous_wall = _resumed_model(config, trusted, env, out)
-    started = time.perf_counter()
-
-    def wall() -> float:
-        return previous_wall + time.perf_counter() - started
-
-    evaluate = _eval_callback(config, eval_env, out, wall, resume)
-    every = max(config.eval_freq // config.n_envs, 1)
-    callback = CallbackList([evaluate, _checkpoint_callback(out / CHECKPOINT_FILE, every, wall)])
-    remaining = max(config.total_timesteps - int(model.num_timesteps), 0)
+    env, eval_env = training_envs(config, out, vec_env, append=trusted is not None)
     try:
-        if remaining:
-            model.learn(
-                remaining,
-                callback=callback,
-                progress_bar=progress,
-                reset_num_timesteps=not resume,
-            )
+        model = _make_model(config, env, str(out / "tensorboard"))
+        previous_wall = 0.0
+        if trusted is not None:
+            model, previous_wall = _resumed_model(config, trusted, env, out)
+        started = time.perf_counter()
+
+        def wall() -> float:
+            return previous_wall + time.perf_counter() - started
+
+        evaluations = _Evaluations(config, eval_env, out, wall, int(model.num_timesteps))
+        remaining = max(config.total_timesteps - int(model.num_timesteps), 0)
+        try:
+            if remaining:
+                model.learn(
+                    remaining,
+                    callback=_evaluation_callback(config, evaluations, out, wall),
+                    progress_bar=progress,
+                    reset_num_timesteps=trusted is None,
+                )
+            # the final model's row (evaluated unless the last evaluation was at this step)
+            if evaluations.last_steps < int(model.num_timesteps) and evaluations(model):
+                recipe = _recipe(config, model, wall(), evaluations, checkpoint="best")
+                save_agent(model, out / "best", recipe, overwrite=True)
+        finally:
+            (out / "wall_s.txt").write_text(f"{wall():.1f}")
     finally:
         env.close()
         eval_env.close()
-        (out / "wall_s.txt").write_text(f"{wall():.1f}")
-    save_agent(model, out, _recipe(config, model, wall()))
+    save_agent(model, out, _recipe(config, model, wall(), evaluations, checkpoint="final"))
     plot_training_curve(out)
+    plot_curve(out)
     return out
 
 
-def _check_run_folder(out: Path, config: TrainAgentConfig, resume: bool) -> dict[str, bytes] | None:
+def _check_run_folder(
+    out: Path, config: TrainAgentConfig, resume: bool
+) -> tuple[dict[str, bytes] | None, TrainAgentConfig]:
     """Refuse a finished run, or an unfinished one without ``resume`` or with another config.
 
     Returns:
-        On resume, the checkpoint's verified bytes (:func:`verify_checkpoint`); else None.
+        On resume, the checkpoint's verified bytes (:func:`verify_checkpoint`), else None; and the
+        config to run: ``config``, except that on resume a field the run's record lacks (it
+        started before the field existed) and that ``config`` leaves at its default keeps the
+        value it had (:data:`agents.rl_config.LEGACY_FIELDS`).
     """
     finished = _finished_model(out)
     if finished is not None:
@@ -263,7 +538,15 @@ def _check_run_folder(out: Path, config: TrainAgentConfig, resume: bool) -> dict
         )
     if resume and started_config.exists():
         # the same run, except that it may be asked to go on for longer
-        previous = json.loads(started_config.read_text())
+        recorded = json.loads(started_config.read_text())
+        defaults = dataclasses.asdict(TrainAgentConfig())
+        adopted = {
+            name: value
+            for name, value in dataclasses.asdict(TrainAgentConfig.from_dict(recorded)).items()
+            if name not in recorded and getattr(config, name) == defaults[name]
+        }
+        config = dataclasses.replace(config, **adopted)
+        previous = json.loads(json.dumps(dataclasses.asdict(TrainAgentConfig.from_dict(recorded))))
         requested = json.loads(json.dumps(dataclasses.asdict(config)))
         changed = {
             k: (previous.get(k), v)
@@ -275,28 +558,51 @@ def _check_run_folder(out: Path, config: TrainAgentConfig, resume: bool) -> dict
                 f"--resume with a different config than {started_config} records "
                 f"(field: (recorded, requested)): {changed}; only --timesteps may change"
             )
-    return verify_checkpoint(out) if resume and checkpoint.exists() else None
+    return (verify_checkpoint(out) if resume and checkpoint.exists() else None), config
 
 
-def _training_envs(
-    config: TrainAgentConfig, out: Path, vec_env: str, append: bool
-) -> tuple[Any, Any]:
-    """``(the training envs, the evaluation env)``: vectorised, Monitor-logged, seeded."""
+def training_envs(
+    config: TrainAgentConfig,
+    out: str | os.PathLike | None = None,
+    vec_env: str = "subproc",
+    append: bool = False,
+) -> tuple[Any, gym.Env]:
+    """``(the training envs, the evaluation env)`` of a run, seeded.
+
+    The training envs are a ``VecEnv`` of ``config.n_envs`` envs (Monitor-logged to
+    ``out/monitor/`` when ``out`` is given), with the predictions where
+    :attr:`TrainAgentConfig.prediction` says (batched: wrapped in
+    :class:`envs.vector.ScaleNetVecEnv`); env ``i`` first resets with ``config.seed + i``. The
+    evaluation env is one plain env of the same id and observation, predicting for itself.
+    """
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     kwargs = config.env_kwargs()
+    prediction = config.prediction
+    subproc = vec_env == "subproc" and config.n_envs > 1
     factories = [
         functools.partial(
-            _make_env, kwargs, config.seed + i, str(out / "monitor" / f"env{i}"), append
+            _make_env,
+            config.env_id,
+            kwargs,
+            config.seed + i,
+            None if out is None else str(Path(out) / "monitor" / f"env{i}"),
+            append,
+            prediction,
+            subproc,
         )
         for i in range(config.n_envs)
     ]
-    eval_factory = [functools.partial(_make_env, kwargs, 10_000 + config.seed)]
-    if vec_env == "subproc" and config.n_envs > 1:
-        env = SubprocVecEnv(factories, start_method="spawn")
-    else:
-        env = DummyVecEnv(factories)
-    return env, DummyVecEnv(eval_factory)
+    env = SubprocVecEnv(factories, start_method="spawn") if subproc else DummyVecEnv(factories)
+    if prediction == "batched":
+        from envs.vector import ScaleNetVecEnv
+
+        env = ScaleNetVecEnv(env)
+    eval_prediction = "none" if prediction == "none" else "per-env"
+    eval_env = _make_env(
+        config.env_id, kwargs, config.eval_seed, prediction=eval_prediction, monitor=False
+    )
+    return env, eval_env
 
 
 def _resumed_model(
@@ -313,31 +619,6 @@ def _resumed_model(
         model.load_replay_buffer(io.BytesIO(trusted[REPLAY_BUFFER_FILE]))
     wall_file = out / "wall_s.txt"
     return model, float(wall_file.read_text()) if wall_file.exists() else 0.0
-
-
-def _eval_callback(
-    config: TrainAgentConfig, eval_env: Any, out: Path, wall: Any, resume: bool
-) -> Any:
-    """SB3's ``EvalCallback``, saving each new best as an agent, with a resumed run's history."""
-    from stable_baselines3.common.callbacks import EvalCallback
-
-    evaluate = EvalCallback(
-        eval_env,
-        n_eval_episodes=config.eval_episodes,
-        eval_freq=max(config.eval_freq // config.n_envs, 1),
-        callback_on_new_best=_best_callback(out / "best", lambda m: _recipe(config, m, wall())),
-        log_path=str(out / "eval"),
-        deterministic=True,
-        verbose=0,
-    )
-    history = out / "eval" / "evaluations.npz"
-    if resume and history.exists():  # keep the evaluations (and the best) of the earlier part
-        data = np.load(history)
-        evaluate.evaluations_timesteps = list(data["timesteps"])
-        evaluate.evaluations_results = [list(r) for r in data["results"]]
-        evaluate.evaluations_length = [list(r) for r in data["ep_lengths"]]
-        evaluate.best_mean_reward = float(np.max(data["results"].mean(axis=1)))
-    return evaluate
 
 
 def finalize_agent(out: str | os.PathLike) -> Path:
@@ -362,13 +643,21 @@ def finalize_agent(out: str | os.PathLike) -> Path:
         raise FileExistsError(f"{finished} exists: the run is finished already")
     if not checkpoint.exists():
         raise FileNotFoundError(f"{checkpoint} does not exist: nothing to finalize")
-    config = TrainAgentConfig(**json.loads((out / "train_config.json").read_text()))
+    config = TrainAgentConfig.from_dict(json.loads((out / "train_config.json").read_text()))
     trusted = verify_checkpoint(out)
     model = algo_class(config.algo).load(io.BytesIO(trusted[CHECKPOINT_FILE]), device="cpu")
     wall_file = out / "wall_s.txt"
     wall_s = float(wall_file.read_text()) if wall_file.exists() else _monitor_wall(out)
-    save_agent(model, out, _recipe(config, model, wall_s, stopped_early=True))
+    recipe = _recipe(config, model, wall_s, checkpoint="final", stopped_early=True)
+    rows = [row for row in read_curve(out) if row["steps"] <= model.num_timesteps]
+    best = None
+    for row in rows:
+        if _better(row, best):
+            best = _best_record(row)
+    recipe["best"] = best or _legacy_best(out, int(model.num_timesteps))
+    save_agent(model, out, recipe)
     plot_training_curve(out)
+    plot_curve(out)
     return out
 
 
@@ -397,7 +686,14 @@ def _versions() -> dict[str, str]:
 
 
 def training_curve(out: str | os.PathLike) -> dict[str, np.ndarray]:
-    """Episode returns against timesteps from the Monitor logs, and EvalCallback's evaluations."""
+    """Episode returns against timesteps from the Monitor logs, and the evaluations.
+
+    Returns:
+        ``train_steps``, ``train_return`` (the training episodes), ``eval_steps``,
+        ``eval_return`` and, from ``curve.csv``, ``eval_collision_rate``, ``eval_speed``,
+        ``eval_wall_s`` (the evaluations; a run started before ``curve.csv`` gives SB3
+        EvalCallback's ``eval/evaluations.npz``).
+    """
     out = Path(out)
     steps, returns = [], []
     for path in sorted((out / "monitor").glob("*.monitor.csv")):
@@ -414,12 +710,56 @@ def training_curve(out: str | os.PathLike) -> dict[str, np.ndarray]:
         n_envs = max(len(list((out / "monitor").glob("*.monitor.csv"))), 1)
         curve["train_steps"] = np.asarray(steps)[order] * n_envs
         curve["train_return"] = np.asarray(returns)[order]
+    rows = read_curve(out)
     evaluations = out / "eval" / "evaluations.npz"
-    if evaluations.exists():
+    if rows:
+        curve["eval_steps"] = np.asarray([int(r["steps"]) for r in rows])
+        for key, column in (
+            ("eval_return", "mean_return"),
+            ("eval_collision_rate", "collision_rate"),
+            ("eval_speed", "mean_speed"),
+            ("eval_wall_s", "wall_s"),
+        ):
+            curve[key] = np.asarray([r[column] for r in rows])
+    elif evaluations.exists():
         data = np.load(evaluations)
         curve["eval_steps"] = data["timesteps"]
         curve["eval_return"] = data["results"].mean(axis=1)
     return curve
+
+
+def plot_curve(out: str | os.PathLike) -> Path | None:
+    """``curve.png``: the evaluations' mean return and collision rate against timesteps.
+
+    Returns:
+        The file, or None without evaluations (or without matplotlib).
+    """
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:  # pragma: no cover - matplotlib is in the test/bench extras
+        return None
+    out = Path(out)
+    curve = training_curve(out)
+    if "eval_collision_rate" not in curve:
+        return None
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(6, 5), sharex=True)
+    steps = curve["eval_steps"]
+    top.plot(steps, curve["eval_return"], "o-")
+    top.set_ylabel("mean return")
+    bottom.plot(steps, curve["eval_collision_rate"], "o-", color="C3")
+    bottom.set_ylabel("collision rate")
+    bottom.set_ylim(-0.05, 1.05)
+    bottom.set_xlabel("timesteps")
+    episodes = json.loads((out / "train_config.json").read_text()).get("eval_episodes", "?")
+    top.set_title(f"{out.name}: {episodes} fixed seeded evaluation episodes", fontsize=9)
+    fig.tight_layout()
+    path = out / "curve.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
 
 
 def plot_training_curve(out: str | os.PathLike) -> Path | None:
@@ -485,9 +825,10 @@ class SB3Agent(BaseAgent):
                 "with `scalenet-sim train-agent`"
             )
         self.recipe, self.model = read_agent(directory)
-        config = self.recipe["config"]
-        self.algo = config["algo"]
-        self.obs = config["obs"]
+        #: the run that trained it, as it ran (a recipe older than a field: its old value)
+        self.run_config = TrainAgentConfig.from_dict(self.recipe["config"])
+        self.algo = self.run_config.algo
+        self.obs = self.run_config.obs
         self.name = name or directory.resolve().name
         self.predictor = (
             self.recipe["env_kwargs"]["predictor"] if self.obs != "kinematics" else None

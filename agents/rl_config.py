@@ -3,34 +3,73 @@
 The algorithm's arguments are :func:`hyperparameters` (the run's ``learning_rate`` and ``gamma``
 plus :data:`ALGO_SETTINGS`), the policy's are :func:`policy_kwargs` (the features extractor and
 the network sizes); an agent's recipe records both (:mod:`agents.agent_files`), so an agent is
-rebuilt from exactly what trained it.
+rebuilt from exactly what trained it, and :func:`algorithm_arguments` records every constructor
+argument in full, SB3's defaults included.
+
+Observation kinds (``obs``), all on :class:`envs.ScaleNetObservation`'s Dict:
+
+``kinematics``          highway-env's own (Kinematics) observation, :class:`~agents.extractors.
+                        KinematicsExtractor`; on the batched path no predictor runs.
+``graph``               the scene graph, :class:`~agents.extractors.GraphPredictionExtractor`
+                        with ``use_predictions=False`` (it never reads the prediction keys); on
+                        the batched path no predictor runs in training (``predictions`` stay 0
+                        with ``prediction_mask`` False).
+``graph+predictions``   the same extractor on the graph and ``predictor``'s trajectories
+                        (``cv``, ``scalenet``, a checkpoint, or ``oracle``).
+
+:data:`RL_AGENTS` names the agents of the ablation (``dqn-graph``, ``dqn-pred``, …) by the config
+that trains each. A recipe written before a field existed reads that field as
+:data:`LEGACY_FIELDS` says (:meth:`TrainAgentConfig.from_dict`), so an older run keeps its
+behaviour.
 """
 
 from __future__ import annotations
 
 import copy
 import dataclasses
+import inspect
+import json
+from pathlib import Path
 from typing import Any, Literal, get_args
 
 from agents.base import AGENT_ENV_CONFIG
+from scalenet_sim.gym_ids import NAMESPACE, TRAFFIC_IDS
 
 __all__ = [
     "ALGOS",
     "ALGO_SETTINGS",
+    "DEFAULT_ENV_ID",
+    "LEGACY_FIELDS",
     "OBS_KINDS",
+    "RL_AGENTS",
+    "SHIPPED_AGENTS",
     "TRAIN_ENV_ID",
     "TrainAgentConfig",
     "algo_class",
+    "algorithm_arguments",
     "describe_policy_kwargs",
     "hyperparameters",
     "policy_kwargs",
+    "rl_agent_config",
+    "shipped_agent_names",
+    "training_env_ids",
 ]
 
 ObsKind = Literal["kinematics", "graph", "graph+predictions"]
 Algo = Literal["ppo", "dqn"]
 OBS_KINDS: tuple[str, ...] = get_args(ObsKind)
 ALGOS: tuple[str, ...] = get_args(Algo)
-TRAIN_ENV_ID = "scalenet_sim/highway-random-density-v0"
+#: The training env of the runs before ``env_id`` was a field (highway-v0 traffic, 10 Hz).
+TRAIN_ENV_ID = f"{NAMESPACE}/highway-random-density-v0"
+#: The default training env: the interacting-traffic family on highway-fast (its 5 Hz simulation,
+#: no NPC-NPC collision checks), where that family is registered.
+DEFAULT_ENV_ID = (
+    f"{NAMESPACE}/highway-interactive-fast-v0"
+    if "highway-interactive-fast-v0" in TRAFFIC_IDS
+    else TRAIN_ENV_ID
+)
+#: Seed of the first evaluation episode: evaluation ``k`` of every run replays the same episodes.
+EVAL_SEED = 10_000
 
 
 @dataclasses.dataclass
@@ -38,8 +77,8 @@ class TrainAgentConfig:
     """One RL training run (recorded as ``config.json`` next to the model).
 
     Traffic is drawn per episode by :class:`envs.RandomDensity` (``vehicles_count`` and
-    ``vehicles_density`` ranges) on ``scalenet_sim/highway-random-density-v0``, with the
-    evaluation action set-points (:data:`agents.AGENT_ENV_CONFIG`).
+    ``vehicles_density`` ranges) on ``env_id``, with the evaluation action set-points
+    (:data:`agents.AGENT_ENV_CONFIG`). Read a recorded config with :meth:`from_dict`.
     """
 
     algo: Algo = "ppo"
@@ -53,7 +92,7 @@ class TrainAgentConfig:
     n_envs: int = 2
     """Parallel training envs."""
     seed: int = 0
-    """Seeds the algorithm; training env i resets with seed + i, the evaluation env 10000 + seed."""
+    """Seeds the algorithm; training env i first resets with seed + i (evaluation: eval_seed)."""
     duration: int = 30
     """Episode length [s]."""
     vehicles_count: tuple[int, int] = (10, 30)
@@ -61,15 +100,24 @@ class TrainAgentConfig:
     vehicles_density: tuple[float, float] = (0.5, 2.5)
     """Range of highway-env ``vehicles_density``, drawn per episode."""
     eval_freq: int = 2_000
-    """Steps between evaluations (and checkpoints) [steps, all envs together]."""
+    """Steps between evaluations and checkpoints [steps, all envs together]; the end is one too."""
     eval_episodes: int = 5
-    """Episodes per evaluation."""
+    """Episodes per evaluation: the same seeded ones every time (curve.csv, curve.png)."""
     learning_rate: float = 5e-4
     """Learning rate of the algorithm's optimiser."""
     gamma: float = 0.8
     """Discount factor."""
     device: str = "cpu"
     """Torch device of the policy: ``cpu`` or ``cuda``."""
+    env_id: str = DEFAULT_ENV_ID
+    """Training (and learning-curve evaluation) env: a ``scalenet_sim/`` random-density id."""
+    batched_prediction: bool = True
+    """Predict for all training envs in one pass in the main process (envs.ScaleNetVecEnv);
+    off: each env predicts for itself, in its own process. The oracle is always per-env."""
+    skip_inner_observation: bool = True
+    """Skip highway-env's own (Kinematics) observation for the graph kinds, which never read it."""
+    eval_seed: int = EVAL_SEED
+    """Evaluation episode k resets with seed eval_seed + k: every evaluation replays them."""
 
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
@@ -80,18 +128,151 @@ class TrainAgentConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be a positive integer; got {value!r}")
+        for name in ("batched_prediction", "skip_inner_observation"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be True or False; got {getattr(self, name)!r}")
+        if isinstance(self.eval_seed, bool) or not isinstance(self.eval_seed, int):
+            raise ValueError(f"eval_seed must be an integer; got {self.eval_seed!r}")
+        if not _takes_density_ranges(self.env_id):
+            raise ValueError(
+                f"env_id must be a registered {NAMESPACE}/ id that draws vehicles_count and "
+                f"vehicles_density per episode ({', '.join(training_env_ids())}); "
+                f"got {self.env_id!r}"
+            )
         self.vehicles_count = tuple(int(v) for v in self.vehicles_count)
         self.vehicles_density = tuple(float(v) for v in self.vehicles_density)
 
+    @classmethod
+    def from_dict(cls, recorded: dict[str, Any]) -> TrainAgentConfig:
+        """A recorded config (a recipe's ``config``, ``train_config.json``), read as it ran.
+
+        A field the record lacks (it was written before the field existed) takes its value from
+        :data:`LEGACY_FIELDS` — the behaviour of the code that wrote it — not today's default.
+
+        Raises:
+            TypeError: ``recorded`` is not a mapping, or names a field this class lacks.
+            ValueError: a value is refused by the field's check.
+        """
+        if not isinstance(recorded, dict):
+            raise TypeError(f"a recorded run config must be an object; got {recorded!r}")
+        return cls(**{**LEGACY_FIELDS, **recorded})
+
+    @property
+    def prediction(self) -> Literal["batched", "per-env", "none"]:
+        """Where the training envs' predictions run: one pass for all, in each env, or nowhere.
+
+        ``per-env`` when ``batched_prediction`` is off (the path before batching: every env runs
+        its predictor, ``cv`` for the kinds that do not read it), or for the oracle (it
+        simulates each env ahead, so it cannot run elsewhere); else ``none`` for the kinds that
+        read no predictions, ``batched`` for ``graph+predictions``.
+        """
+        if not self.batched_prediction:
+            return "per-env"
+        if self.obs != "graph+predictions":
+            return "none"
+        return "per-env" if self.predictor == "oracle" else "batched"
+
     def env_kwargs(self) -> dict[str, Any]:
-        """Keyword arguments of ``gym.make`` for the training env."""
+        """Keyword arguments of ``gym.make(env_id, ...)`` for the training env.
+
+        ``predictor`` is what an agent of this run needs in its observation (the evaluator reads
+        it): ``cv`` for the kinds that read no predictions, as it always was.
+        """
         predictor = self.predictor if self.obs == "graph+predictions" else "cv"
-        return {
+        kwargs: dict[str, Any] = {
             "config": {**copy.deepcopy(AGENT_ENV_CONFIG), "duration": self.duration},
             "predictor": predictor,
             "vehicles_count": self.vehicles_count,
             "vehicles_density": self.vehicles_density,
         }
+        if (
+            self.obs != "kinematics"
+            and self.skip_inner_observation
+            and "inner_observation" in _entry_parameters(self.env_id)
+        ):
+            kwargs["inner_observation"] = False
+        return kwargs
+
+
+def _entry_parameters(env_id: Any) -> tuple[str, ...]:
+    """The keyword parameters of a registered id's entry point (none for an unknown id)."""
+    import gymnasium as gym
+
+    import scalenet_sim  # noqa: F401  (registers the ids)
+
+    spec = gym.registry.get(env_id) if isinstance(env_id, str) else None
+    if spec is None or spec.entry_point is None:
+        return ()
+    creator = spec.entry_point
+    if isinstance(creator, str):
+        creator = gym.envs.registration.load_env_creator(creator)
+    try:
+        return tuple(inspect.signature(creator).parameters)
+    except (TypeError, ValueError):  # pragma: no cover - a builtin entry point
+        return ()
+
+
+def _takes_density_ranges(env_id: Any) -> bool:
+    parameters = _entry_parameters(env_id)
+    return env_id.startswith(f"{NAMESPACE}/") and {"vehicles_count", "vehicles_density"} <= set(
+        parameters
+    )
+
+
+def training_env_ids() -> tuple[str, ...]:
+    """The registered ids a run can train on: those drawing the traffic density per episode."""
+    import gymnasium as gym
+
+    return tuple(
+        i for i in gym.registry if i.startswith(f"{NAMESPACE}/") and _takes_density_ranges(i)
+    )
+
+
+#: The value of each field added since the first recorded configs, as those runs behaved:
+#: highway-v0 traffic at 10 Hz, every env predicting for itself, the inner observation computed,
+#: the evaluation env seeded 10 000 + seed.
+LEGACY_FIELDS: dict[str, Any] = {
+    "env_id": TRAIN_ENV_ID,
+    "batched_prediction": False,
+    "skip_inner_observation": False,
+    "eval_seed": EVAL_SEED,
+}
+
+
+#: The ablation's agents (issue 16) by name: the settings that train each (the rest defaults).
+#: ``ppo`` is the kinematics PPO shipped before the ablation (``ppo-kinematics`` retrains it).
+RL_AGENTS: dict[str, dict[str, str]] = {
+    "ppo": {"algo": "ppo", "obs": "kinematics"},
+    "ppo-kinematics": {"algo": "ppo", "obs": "kinematics"},
+    "ppo-pred": {"algo": "ppo", "obs": "graph+predictions", "predictor": "scalenet"},
+    "dqn-kinematics": {"algo": "dqn", "obs": "kinematics"},
+    "dqn-graph": {"algo": "dqn", "obs": "graph"},
+    "dqn-pred": {"algo": "dqn", "obs": "graph+predictions", "predictor": "scalenet"},
+    "dqn-pred-cv": {"algo": "dqn", "obs": "graph+predictions", "predictor": "cv"},
+    "dqn-pred-oracle": {"algo": "dqn", "obs": "graph+predictions", "predictor": "oracle"},
+}
+
+#: The agents shipped with the package, one directory each (``agents/checkpoints/<name>``).
+SHIPPED_AGENTS = Path(__file__).resolve().parent / "checkpoints"
+
+
+def rl_agent_config(name: str, **overrides: Any) -> TrainAgentConfig:
+    """The config that trains the agent ``name`` of :data:`RL_AGENTS` (``overrides`` on top).
+
+    Raises:
+        KeyError: ``name`` is not one of :data:`RL_AGENTS` (the message lists them).
+    """
+    if name not in RL_AGENTS:
+        raise KeyError(f"no RL agent named {name!r}; known: {', '.join(RL_AGENTS)}")
+    return TrainAgentConfig(**{**RL_AGENTS[name], **overrides})
+
+
+def shipped_agent_names() -> tuple[str, ...]:
+    """The names of :data:`RL_AGENTS` whose directory under :data:`SHIPPED_AGENTS` holds an agent.
+
+    What ``agents`` registers: a name becomes loadable once its files are shipped.
+    """
+    return tuple(name for name in RL_AGENTS if (SHIPPED_AGENTS / name / "config.json").is_file())
 
 
 def policy_kwargs(obs: str, features_dim: int = 128, hidden: int = 64) -> dict[str, Any]:
@@ -156,3 +337,61 @@ def describe_policy_kwargs(obs: str) -> dict[str, Any]:
         key: value.__name__ if isinstance(value, type) else value
         for key, value in policy_kwargs(obs).items()
     }
+
+
+def _as_data(value: Any) -> Any:
+    """A constructor argument as JSON data: classes and functions by qualified name."""
+    if value is None or isinstance(value, bool | int | float | str):
+        return value
+    if isinstance(value, dict):
+        return {str(k): _as_data(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_as_data(v) for v in value]
+    if isinstance(value, type) or callable(value):
+        return f"{getattr(value, '__module__', '?')}.{getattr(value, '__qualname__', value)}"
+    return repr(value)
+
+
+def _signature_defaults(function: Any) -> dict[str, Any]:
+    """Every public parameter of ``function`` with its default (no ``self``, no ``*args``)."""
+    return {
+        name: parameter.default
+        for name, parameter in inspect.signature(function).parameters.items()
+        if name != "self"
+        and not name.startswith("_")
+        and parameter.kind not in (parameter.VAR_POSITIONAL, parameter.VAR_KEYWORD)
+    }
+
+
+def algorithm_arguments(config: TrainAgentConfig, **given: Any) -> dict[str, Any]:
+    """Every constructor argument of the run's algorithm and policy, SB3's defaults included.
+
+    What a recipe records as ``algorithm_arguments``: ``{"algorithm": {...}, "policy": {...}}``,
+    the arguments of ``PPO``/``DQN`` and of their ``MultiInputPolicy`` as JSON data, each the
+    value passed (:func:`hyperparameters`, :func:`policy_kwargs`, ``given``: the run's I/O
+    arguments such as ``env`` or ``tensorboard_log``) or else SB3's default. Parameters without
+    a default that are not passed (``observation_space``, ``lr_schedule``: built by SB3) are left
+    out.
+    """
+    cls = algo_class(config.algo)
+    passed = {
+        "policy": "MultiInputPolicy",
+        "policy_kwargs": policy_kwargs(config.obs),
+        "seed": config.seed,
+        "device": config.device,
+        "verbose": 0,
+        **hyperparameters(config),
+        **given,
+    }
+    algorithm = {**_signature_defaults(cls.__init__), **passed}
+    policy_class = cls.policy_aliases["MultiInputPolicy"]
+    policy = {**_signature_defaults(policy_class.__init__), **policy_kwargs(config.obs)}
+    algorithm, policy = (
+        {k: v for k, v in arguments.items() if v is not inspect.Parameter.empty}
+        for arguments in (algorithm, policy)
+    )
+    data = {
+        "algorithm": {"class": f"{cls.__module__}.{cls.__qualname__}", **algorithm},
+        "policy": {"class": f"{policy_class.__module__}.{policy_class.__qualname__}", **policy},
+    }
+    return json.loads(json.dumps(_as_data(data)))

@@ -93,8 +93,24 @@ def _train_agent(args: argparse.Namespace) -> int:
     path = train_agent(
         config, args.out, progress=not args.no_progress, vec_env=args.vec_env, resume=args.resume
     )
-    print(f"trained {config.algo} on {config.obs}: {path}")
+    print(f"trained {config.algo} on {config.obs}: {path}{_run_summary(path)}")
     return 0
+
+
+def _run_summary(path: object) -> str:
+    """`` (N steps in S s, X steps/s, prediction P)`` from a finished run's recipe, or ``""``."""
+    import json
+    from pathlib import Path
+
+    recipe_file = Path(path) / "config.json" if isinstance(path, str | Path) else None
+    if recipe_file is None or not recipe_file.is_file():
+        return ""
+    recipe = json.loads(recipe_file.read_text())
+    return (
+        f" ({recipe.get('timesteps')} steps in {recipe.get('wall_s')} s, "
+        f"{recipe.get('steps_per_s')} steps/s, prediction {recipe.get('prediction')}, "
+        f"env {recipe.get('env_id')})"
+    )
 
 
 def _render(args: argparse.Namespace) -> int:
@@ -299,11 +315,16 @@ def _add_train_agent(commands: argparse._SubParsersAction) -> None:
         "train-agent",
         help="train a Stable-Baselines3 agent at random traffic densities",
         description=(
-            "PPO or DQN on scalenet_sim/highway-random-density-v0 (vehicles_count and "
-            "vehicles_density drawn per episode), observing highway-env's kinematics, the "
-            "SCALE-Net graph, or the graph with predicted trajectories. Writes the agent as "
-            "policy.safetensors + config.json (loading never unpickles), the best evaluation "
-            "the same way in best/, Monitor logs, TensorBoard logs and training_curve.png; "
+            "PPO or DQN on --env-id (default scalenet_sim/highway-interactive-fast-v0; "
+            "vehicles_count and vehicles_density drawn per episode), observing highway-env's "
+            "kinematics, the SCALE-Net graph, or the graph with predicted trajectories (cv, "
+            "scalenet, a checkpoint or oracle). The n-envs training envs predict in one batched "
+            "pass in this process (--no-batched-prediction: each env for itself). Every "
+            "eval-freq steps the policy plays the same seeded evaluation episodes: curve.csv "
+            "(steps, mean return, collision rate, mean speed, wall time) and curve.png. Writes "
+            "the final agent as policy.safetensors + config.json (loading never unpickles; the "
+            "recipe records every SB3 argument, the env, the steps/s), the best evaluation the "
+            "same way in best/, Monitor logs, TensorBoard logs and training_curve.png; "
             "checkpoint.zip + checkpoint.json (signed digests) at every evaluation for --resume, "
             "which loads only checkpoints this user's own training signed. The run options are "
             "the fields of agents.rl.TrainAgentConfig."
