@@ -7,6 +7,12 @@ each run's best checkpoint into ``scalenet_sim/checkpoints/<model>/`` with its p
 recipe, schedule, wall time, validation and test metrics) in ``config.json``.
 
     python benchmarks/accuracy.py --data data/highway-v1 --congested data/congested-test --runs runs
+
+``--held-out NAME=DIR`` (repeatable) scores every predictor on a further dataset held out as a
+whole (e.g. one per driver population of :mod:`envs.traffic`), and ``--previous DIR`` adds the
+checkpoints in ``DIR/<model>/`` (e.g. the models shipped before a retraining) as
+``<model>-previous``, so that a retrained model is compared with the one it replaces on the same
+windows.
 """
 
 from __future__ import annotations
@@ -32,6 +38,16 @@ def main() -> None:
     parser.add_argument("--data", type=Path, required=True, help="training dataset directory")
     parser.add_argument("--congested", type=Path, help="held-out congested dataset directory")
     parser.add_argument("--runs", type=Path, required=True, help="directory of runs/<model>/")
+    parser.add_argument(
+        "--held-out",
+        action="append",
+        default=[],
+        metavar="NAME=DIR",
+        help="a further dataset scored as a whole (repeatable)",
+    )
+    parser.add_argument(
+        "--previous", type=Path, help="directory of <model>/ checkpoints to compare with"
+    )
     parser.add_argument("--max-windows", type=int, default=20000)
     parser.add_argument("--out", type=Path, default=ROOT / "results" / "accuracy.json")
     parser.add_argument(
@@ -47,6 +63,23 @@ def main() -> None:
             predictors[model] = NeuralPredictor(network, info)
     if "scalenet" in predictors:
         predictors["scalenet-without-interaction"] = _without_interaction(predictors["scalenet"])
+    if args.previous:
+        for model in MODELS:
+            if (args.previous / model / "config.json").exists():
+                network, info = load_checkpoint(args.previous / model)
+                previous = NeuralPredictor(network, info)
+                previous.name = f"{model}-previous"
+                predictors[previous.name] = previous
+    held_out = {}
+    for entry in args.held_out:
+        name, sep, directory = entry.partition("=")
+        if not sep or not name or not directory:
+            raise SystemExit(f"--held-out expects NAME=DIR; got {entry!r}")
+        if name in ("test", "congested") or name in held_out:
+            raise SystemExit(f"--held-out name {name!r} is taken; pick another")
+        if not (Path(directory) / "manifest.json").exists():
+            raise SystemExit(f"--held-out {name}: {directory} is not a dataset (no manifest.json)")
+        held_out[name] = Path(directory)
     reports = {
         "test": accuracy_report(
             args.data, list(predictors.values()), split="test", max_windows=args.max_windows
@@ -56,8 +89,20 @@ def main() -> None:
         reports["congested"] = accuracy_report(
             args.congested, list(predictors.values()), split="all", max_windows=args.max_windows
         )
+    for name, directory in held_out.items():
+        reports[name] = accuracy_report(
+            directory, list(predictors.values()), split="all", max_windows=args.max_windows
+        )
     manifest = json.loads((args.data / "manifest.json").read_text())
-    document = {"reports": reports, "data_manifest": manifest, "runs": {}}
+    document = {
+        "reports": reports,
+        "data_manifest": manifest,
+        "held_out_manifests": {
+            name: json.loads((directory / "manifest.json").read_text())["config"]
+            for name, directory in held_out.items()
+        },
+        "runs": {},
+    }
     for model in MODELS:
         if model not in predictors:
             continue
@@ -71,8 +116,9 @@ def main() -> None:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(document, indent=1, default=str) + "\n")
     plot_accuracy(reports["test"], args.out.with_name("accuracy_fig7.png"))
-    if "congested" in reports:
-        plot_accuracy(reports["congested"], args.out.with_name("accuracy_congested.png"))
+    for name in reports:
+        if name != "test":
+            plot_accuracy(reports[name], args.out.with_name(f"accuracy_{name}.png"))
     for split, report in reports.items():
         print(f"\n{split} ({report['windows']} windows)")
         print("| predictor | 1 s | 2 s | 3 s | 4 s | 4 s vs CV | 4 s, ≥ 8 vehicles |")
@@ -85,6 +131,14 @@ def main() -> None:
                 f"| {name} | {r['1s']:.3f} | {r['2s']:.3f} | {r['3s']:.3f} | {r['4s']:.3f} | "
                 f"{r['4s'] / cv4:.2f}× | {dense:.3f} |"
             )
+        print("\n| predictor | lane change left | lane change right | lane keeping |")
+        print("|---|---|---|---|")
+        for name, values in report["results"].items():
+            cells = [
+                f"{m['4s']:.3f} ({m['vehicles']})" if m.get("vehicles") else "–"
+                for m in (values["by_maneuver"].get(k, {}) for k in ("LCL", "LCR", "LK"))
+            ]
+            print(f"| {name} | " + " | ".join(cells) + " |")
     if args.ship:
         # Warm starts (train --init-from) recorded their sources when the run began.
         warm: dict[str, list] = {}
