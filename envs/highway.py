@@ -565,9 +565,22 @@ def restore_vehicle_constants() -> None:
 
     highway-env's intersection envs rewrite ``IDMVehicle.DISTANCE_WANTED`` and the comfort
     accelerations on the classes, for the whole process: without this, an episode would depend on
-    what its process ran before. The first call takes the snapshot.
+    what its process ran before. The snapshot is taken by the first call of this function or of
+    :func:`snapshot_vehicle_constants`, whichever comes first.
     """
     _CONSTANTS.restore()
+
+
+def snapshot_vehicle_constants() -> None:
+    """Record highway-env's vehicle class constants now, unless a snapshot exists already.
+
+    Every ``scalenet_sim`` env calls it before its highway-env env is built, so the snapshot
+    :func:`restore_vehicle_constants` returns to is the one from before any scalenet_sim
+    intersection env could rewrite them (a bare highway-env intersection env built earlier in
+    the process would still have).
+    """
+    if _CONSTANTS.saved is None:
+        _CONSTANTS.restore()
 
 
 def crashed_vehicle_ids(base: Any, vehicle_id: Callable[[Any], int]) -> set[int]:

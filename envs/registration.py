@@ -109,6 +109,9 @@ def check_config_keys(config: dict[str, Any] | None, defaults: dict[str, Any], w
 def _make_base(base_id: str, config: dict | None, render_mode: str | None) -> gym.Env:
     import highway_env  # noqa: F401  (registers the base ids)
 
+    from envs.highway import snapshot_vehicle_constants
+
+    snapshot_vehicle_constants()  # before any env of this process can rewrite them
     env = gym.make(base_id, render_mode=render_mode)
     defaults = env.unwrapped.default_config()
     check_config_keys(config, defaults, f"{base_id} config")

@@ -11,12 +11,23 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 import scalenet_sim  # noqa: F401  (registers the ids)
 from envs import spec
+from envs.highway import restore_vehicle_constants
 from envs.vector import ScaleNetVecEnv, ScaleNetVectorObservation
 from envs.wrapper import PENDING
 
 # Tiny episodes (3 s at highway-v0's 1 Hz policy): ~10 steps cross several auto-resets.
 CONFIG = {"vehicles_count": 6, "duration": 3, "lanes_count": 3}
 STEPS = 10
+
+
+@pytest.fixture(autouse=True)
+def _fresh_vehicle_constants() -> None:
+    """Subprocess envs start from highway-env's own class constants; so must in-process ones.
+
+    highway-env's intersection envs rewrite IDMVehicle's constants for the whole process, so an
+    earlier test in this process would otherwise make the in-process traffic differ.
+    """
+    restore_vehicle_constants()
 
 
 def _make(predictor: str) -> gym.Env:
