@@ -115,10 +115,11 @@ def main() -> None:
         }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(document, indent=1, default=str) + "\n")
-    plot_accuracy(reports["test"], args.out.with_name("accuracy_fig7.png"))
+    # Figures named after the report: accuracy.json → accuracy_fig7.png, accuracy_congested.png
+    plot_accuracy(reports["test"], args.out.with_name(f"{args.out.stem}_fig7.png"))
     for name in reports:
         if name != "test":
-            plot_accuracy(reports[name], args.out.with_name(f"accuracy_{name}.png"))
+            plot_accuracy(reports[name], args.out.with_name(f"{args.out.stem}_{name}.png"))
     for split, report in reports.items():
         print(f"\n{split} ({report['windows']} windows)")
         print("| predictor | 1 s | 2 s | 3 s | 4 s | 4 s vs CV | 4 s, ≥ 8 vehicles |")
