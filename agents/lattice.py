@@ -37,8 +37,8 @@ with ``k = rmse_gain`` (1.0; 0 gives every predictor the same margins) and ``rms
 predictor's validation RMSE at horizon t, linear between (0 s, 0 m), (1 s, r₁) … (4 s, r₄):
 for a checkpoint, ``metadata["val"]["rmse"]`` of its ``config.json`` (recorded by training on the
 validation split); for constant velocity, :data:`CV_RMSE` (no checkpoint: measured with
-``scalenet-sim evaluate-predictors`` on the test split of ``data/highway-v1``,
-``benchmarks/results/accuracy.json``); for the oracle, 0. ``LatticeConfig.rmse`` overrides it.
+``scalenet-sim evaluate-predictors`` on the validation split of the shipped checkpoints'
+dataset, ``data/mixed200``); for the oracle, 0. ``LatticeConfig.rmse`` overrides it.
 The RMSE is a 2-D error, mostly along the lane on highways, hence the smaller lateral share (a
 full share would make every vehicle in the next lane a conflict at 4 s for constant velocity).
 """
@@ -76,9 +76,10 @@ __all__ = [
     "score_plans",
 ]
 
-#: Constant velocity's RMSE [m] at 1, 2, 3, 4 s on the test split of ``data/highway-v1``
-#: (``scalenet-sim evaluate-predictors``; ``benchmarks/results/accuracy.json``, README table).
-CV_RMSE = (0.281, 0.903, 1.882, 3.184)
+#: Constant velocity's RMSE [m] at 1, 2, 3, 4 s on the validation split of ``data/mixed200``, the
+#: split the shipped checkpoints record their validation RMSE on (every window:
+#: ``scalenet-sim evaluate-predictors --data data/mixed200 --split val --predictors cv``).
+CV_RMSE = (0.575, 1.363, 2.320, 3.432)
 
 _HORIZONS = (1.0, 2.0, 3.0, 4.0)  # [s] of the RMSE tables
 

@@ -184,9 +184,12 @@ class ConstantVelocityPredictor(Predictor):
         return future * scene.target[..., None, None]
 
 
-#: Default floor of :class:`NeuralPredictor`'s ``min_history`` [history steps of 0.5 s]; chosen
-#: from ``benchmarks/results/short_history.json``.
-DEFAULT_MIN_HISTORY = 6
+#: Default floor of :class:`NeuralPredictor`'s ``min_history`` [history steps of 0.5 s]: 1, no
+#: floor. The shipped models were trained with randomly truncated histories and are better than
+#: constant velocity at every horizon from one observed step on
+#: (``benchmarks/results/short_history_interactive.json``); the models shipped before them were
+#: not, and needed 6 (``benchmarks/results/short_history.json``).
+DEFAULT_MIN_HISTORY = 1
 
 
 class NeuralPredictor(Predictor):
@@ -201,11 +204,10 @@ class NeuralPredictor(Predictor):
             to int8, except the input layers (:func:`quantize_int8`; CPU only;
             ``benchmarks/precision.py`` measures speed and accuracy).
         min_history: vehicles observed for fewer history steps than this are predicted at
-            constant velocity instead. The learned models were trained on windows whose targets
-            almost always have all 8 steps; with 5 steps or fewer (every vehicle in the first
-            2 s of an episode) the shipped ones are worse than constant velocity
-            (``benchmarks/short_history.py`` measures it, see the README; it sets the default, 6).
-            1 disables the floor.
+            constant velocity instead; 1 (the default) disables the floor. A model trained only
+            on full histories is worse than constant velocity with 5 steps or fewer (every
+            vehicle in its first 2 s in range) and wants 6; ``benchmarks/short_history.py``
+            measures where a checkpoint needs it (see the README).
     """
 
     def __init__(

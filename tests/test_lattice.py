@@ -125,7 +125,9 @@ def test_margins_grow_with_the_predictors_recorded_rmse_and_k_zero_equalises_the
         env.close()
     base = LatticeConfig().base_length_margin
     np.testing.assert_allclose(margins["oracle"], base)
-    np.testing.assert_allclose(margins["cv"], base + np.array([0.0, CV_RMSE[0], 1.3925, 3.184]))
+    np.testing.assert_allclose(
+        margins["cv"], base + np.array([0.0, CV_RMSE[0], (CV_RMSE[1] + CV_RMSE[2]) / 2, CV_RMSE[3]])
+    )
     assert np.all(margins["cv"][1:] > margins["scalenet"][1:])
     assert np.all(margins["scalenet"][1:] > margins["oracle"][1:])
     flat = TrajectoryPlanner("cv", LatticeConfig(rmse_gain=0.0))
