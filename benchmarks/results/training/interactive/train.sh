@@ -3,7 +3,7 @@
 # Resumable: rerun this script; each run continues from runs/interactive/<model>/state.pt.
 . .venv/bin/activate
 COMMON="--data data/mixed200 --epochs 24 --lr 5e-4 --epochs2 8 --lr2 1e-4 --epoch-windows 6400 --balance none --truncate-history 0.5 --seed 2 --no-progress"
-CK=runs/shipped-v1
+CK=${PREV:-runs/shipped-v1}  # the checkpoints shipped before (commit 0d36936)
 run() {  # model, extra args
   local m=$1; shift
   local out=runs/interactive/$m
