@@ -587,6 +587,14 @@ def test_frontier_area_between_two_families_with_a_paired_ci() -> None:
     assert area["ci_high"] == pytest.approx(-20.0, abs=1e-6)
     # Agents without keyword arguments are no frontier.
     assert frontier_areas([{**r, "agent": "plain"} for r in rows]) == []
+    # Frontiers whose speed ranges do not overlap have no area, and so no interval either.
+    apart = [
+        {**r, "mean_speed": r["mean_speed"] + (100.0 if r["agent"].startswith("fam-b") else 0.0)}
+        for r in rows
+    ]
+    (none,) = frontier_areas(apart, seed=0, resamples=50)
+    assert math.isnan(none["area"]) and math.isnan(none["ci_low"]) and math.isnan(none["ci_high"])
+    assert isinstance(none["x_low"], float) and none["x_low"] > none["x_high"]
 
 
 def test_report_writes_power_columns_and_the_frontier(tmp_path) -> None:

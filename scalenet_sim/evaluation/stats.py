@@ -342,7 +342,7 @@ def _curve_area(xa: np.ndarray, ya: np.ndarray, xb: np.ndarray, yb: np.ndarray) 
     xa, ya, xb, yb = xa[oa], ya[oa], xb[ob], yb[ob]
     low, high = max(xa[0], xb[0]), min(xa[-1], xb[-1])
     if not (np.all(np.isfinite([low, high])) and high > low):
-        return math.nan, low, high
+        return math.nan, float(low), float(high)  # the frontiers share no x range
     grid = np.linspace(low, high, 201)
     gap = np.interp(grid, xb, yb) - np.interp(grid, xa, ya)
     return float(np.sum((gap[1:] + gap[:-1]) / 2 * np.diff(grid))), float(low), float(high)
@@ -429,7 +429,9 @@ def frontier_areas(
                     [area(generator.integers(0, n, n))[0] for _ in range(resamples if n > 1 else 0)]
                 )
                 draws = draws[np.isfinite(draws)]
-                if draws.size >= 2:
+                if not math.isfinite(value):  # no shared range: no area, so no interval either
+                    ci_low = ci_high = math.nan
+                elif draws.size >= 2:
                     ci_low, ci_high = np.percentile(draws, [2.5, 97.5])
                 else:
                     ci_low = ci_high = value
