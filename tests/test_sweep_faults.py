@@ -204,7 +204,9 @@ def test_ray_tasks_that_die_or_hang_become_failed_rows(
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join(p for p in path if p))
     import scalenet_sim.evaluation.runner as runner
 
-    monkeypatch.setattr(runner, "RAY_STARTUP_S", 30.0)  # the hang is cut after 15 + 30 s
+    # The shipped allowance for a Ray worker to start (60 s): with 30 s, a loaded machine (a sweep
+    # running beside the test suite) started no worker in time and every task timed out.
+    assert runner.RAY_STARTUP_S == 60.0  # the hang is cut after 15 + 60 s
     config = SweepConfig(
         envs=ENV,
         agents=("idle", "test_sweep_faults:OsExitAgent", "test_sweep_faults:HangAgent"),
