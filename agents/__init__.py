@@ -17,6 +17,7 @@ from agents.base import (
     register_agent,
 )
 from agents.lattice import LatticeConfig, TrajectoryPlanner
+from agents.rl_config import shipped_agent_names
 from agents.rule import IDMAgent, PlannerConfig, PredictivePlanner
 from agents.simple import ConstantAgent, RandomAgent
 
@@ -30,7 +31,7 @@ def _load_shipped(name: str) -> Agent:
 register_agent("idle", ConstantAgent)
 register_agent("random", RandomAgent)
 register_agent("idm", IDMAgent)
-for _name in ("ppo", "ppo-pred", "dqn-pred"):
+for _name in shipped_agent_names():
     register_agent(_name, lambda _n=_name: _load_shipped(_n))
 for _predictor in ("cv", "vlstm", "cslstm", "scalenet", "oracle"):
     register_agent(

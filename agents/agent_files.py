@@ -260,7 +260,7 @@ def save_agent(
         The directory.
     """
     directory = Path(directory)
-    config = TrainAgentConfig(**recipe["config"])
+    config = TrainAgentConfig.from_dict(recipe["config"])
     if not isinstance(model, algo_class(config.algo)):
         raise TypeError(f"recipe says algo {config.algo!r}; got a {type(model).__name__} model")
     config_path, weights_path = directory / CONFIG_FILE, directory / POLICY_FILE
@@ -379,7 +379,7 @@ def _recorded_config(document: dict[str, Any], config_path: Path) -> TrainAgentC
     try:
         if not isinstance(recorded, dict):
             raise TypeError("it must be an object")
-        config = TrainAgentConfig(**recorded)
+        config = TrainAgentConfig.from_dict(recorded)
     except (TypeError, ValueError) as error:
         raise AgentFileError(
             f"{config_path}: field 'config' is not a run config: {error}"
@@ -463,7 +463,7 @@ def convert_sb3_zip(path: str | os.PathLike, *, trust: bool = False) -> Path:
     if (directory / POLICY_FILE).exists():
         raise FileExistsError(f"{directory / POLICY_FILE} exists: converted already")
     recipe = json.loads((directory / CONFIG_FILE).read_text())
-    config = TrainAgentConfig(**recipe["config"])
+    config = TrainAgentConfig.from_dict(recipe["config"])
     try:
         with zipfile.ZipFile(zip_path) as archive:
             state = torch.load(

@@ -53,6 +53,7 @@ __all__ = [
     "rl_agent_config",
     "shipped_agent_names",
     "training_env_ids",
+    "training_seed_of",
 ]
 
 ObsKind = Literal["kinematics", "graph", "graph+predictions"]
@@ -241,7 +242,7 @@ LEGACY_FIELDS: dict[str, Any] = {
 
 #: The ablation's agents (issue 16) by name: the settings that train each (the rest defaults).
 #: ``ppo`` is the kinematics PPO shipped before the ablation (``ppo-kinematics`` retrains it).
-RL_AGENTS: dict[str, dict[str, str]] = {
+RL_AGENTS: dict[str, dict[str, Any]] = {
     "ppo": {"algo": "ppo", "obs": "kinematics"},
     "ppo-kinematics": {"algo": "ppo", "obs": "kinematics"},
     "ppo-pred": {"algo": "ppo", "obs": "graph+predictions", "predictor": "scalenet"},
@@ -250,6 +251,20 @@ RL_AGENTS: dict[str, dict[str, str]] = {
     "dqn-pred": {"algo": "dqn", "obs": "graph+predictions", "predictor": "scalenet"},
     "dqn-pred-cv": {"algo": "dqn", "obs": "graph+predictions", "predictor": "cv"},
     "dqn-pred-oracle": {"algo": "dqn", "obs": "graph+predictions", "predictor": "oracle"},
+    # the DQN shipped as dqn-pred before the ablation (the first study's): 6 000 steps on
+    # highway-v0 traffic at 10 Hz, every env predicting for itself
+    "dqn-pred-highway": {
+        "algo": "dqn",
+        "obs": "graph+predictions",
+        "predictor": "scalenet",
+        "env_id": TRAIN_ENV_ID,
+        "batched_prediction": False,
+        "skip_inner_observation": False,
+        "total_timesteps": 6_000,
+        "n_envs": 1,
+        "eval_freq": 500,
+        "eval_episodes": 3,
+    },
 }
 
 #: The agents shipped with the package, one directory each (``agents/checkpoints/<name>``).
@@ -268,11 +283,39 @@ def rl_agent_config(name: str, **overrides: Any) -> TrainAgentConfig:
 
 
 def shipped_agent_names() -> tuple[str, ...]:
-    """The names of :data:`RL_AGENTS` whose directory under :data:`SHIPPED_AGENTS` holds an agent.
+    """The shipped agents: each name of :data:`RL_AGENTS`, and its other training seeds.
 
-    What ``agents`` registers: a name becomes loadable once its files are shipped.
+    ``<name>`` is the directory under :data:`SHIPPED_AGENTS` of that name (one training seed,
+    the one its recipe states); ``<name>-s<k>`` the run of training seed ``k`` of the same
+    config, shipped so that studies can report across training seeds. A name counts once its
+    directory holds an agent (``config.json``). What ``agents`` registers.
     """
-    return tuple(name for name in RL_AGENTS if (SHIPPED_AGENTS / name / "config.json").is_file())
+    names = []
+    for name in RL_AGENTS:
+        if (SHIPPED_AGENTS / name / "config.json").is_file():
+            names.append(name)
+        seeds = sorted(
+            int(path.parent.name[len(name) + 2 :])
+            for path in SHIPPED_AGENTS.glob(f"{name}-s*/config.json")
+            if path.parent.name[len(name) + 2 :].isdigit()
+        )
+        names.extend(f"{name}-s{seed}" for seed in seeds)
+    return tuple(names)
+
+
+def training_seed_of(name: str) -> tuple[str, int | None]:
+    """``(ablation agent, training seed)`` of a shipped name: ``dqn-pred-s2`` → (dqn-pred, 2).
+
+    A bare name (``dqn-pred``) gives the seed its recipe records, or None where it is not shipped;
+    a name outside :data:`RL_AGENTS` gives ``(name, None)``.
+    """
+    base, _, seed = name.rpartition("-s")
+    if base in RL_AGENTS and seed.isdigit():
+        return base, int(seed)
+    recipe = SHIPPED_AGENTS / name / "config.json"
+    if name in RL_AGENTS and recipe.is_file():
+        return name, int(json.loads(recipe.read_text())["config"]["seed"])
+    return name, None
 
 
 def policy_kwargs(obs: str, features_dim: int = 128, hidden: int = 64) -> dict[str, Any]:

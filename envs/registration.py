@@ -210,10 +210,13 @@ def make_random_density_env(
     vehicles_density: tuple[float, float] = (0.5, 2.5),
     render_mode: str | None = None,
     warmup_s: float = 0.0,
+    inner_observation: bool = True,
 ) -> gym.Env:
     """Entry point of ``scalenet_sim/highway-random-density-v0``: highway-env's own traffic.
 
-    :func:`make_traffic_env` with the ``default`` population (no driver drawn) and no warm-up.
+    :func:`make_traffic_env` with the ``default`` population (no driver drawn) and no warm-up;
+    ``inner_observation=False`` skips highway-env's own observation (see
+    :class:`envs.ScaleNetObservation`).
     """
     return make_traffic_env(
         "highway-v0",
@@ -226,6 +229,7 @@ def make_random_density_env(
         vehicles_density,
         warmup_s,
         render_mode,
+        inner_observation,
     )
 
 

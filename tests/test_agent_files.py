@@ -394,7 +394,7 @@ OLD_MODEL_ACTIONS = {
         "4443444434444444443444443443444444444344444344443444344444444343444443434444444444444434"
         "443414444444434444444444444444444444"
     ),
-    "dqn-pred": (
+    "dqn-pred-highway": (
         "2333322323232222322323323233222232222232322233432232232423333333322323223332232223223422"
         "2234323332332222222222233233324322223232343222343223242323322342222324223323422223332232"
         "2333324223232233224223324323323322333233232422322424333333333333232334223233222322233323"
@@ -403,7 +403,7 @@ OLD_MODEL_ACTIONS = {
 }
 
 
-@pytest.mark.parametrize("name", ["ppo", "ppo-pred", "dqn-pred"])
+@pytest.mark.parametrize("name", ["ppo", "ppo-pred", "dqn-pred-highway"])
 def test_shipped_agent_loads_safely_and_acts_as_its_pickled_original(name: str) -> None:
     directory = SHIPPED_AGENTS / name
     assert not (directory / "model.zip").exists()

@@ -60,5 +60,6 @@ def test_the_run_config_and_the_cli_parser_import_no_sb3() -> None:
 
 def test_a_shipped_agent_is_found_by_its_directory_name() -> None:
     assert agents.rl.load_shipped("ppo").name == "ppo"
-    with pytest.raises(KeyError, match=r"no shipped agent named 'nope'; shipped agents: dqn-pred"):
+    shipped = r"no shipped agent named 'nope'; shipped agents: .*dqn-pred-highway"
+    with pytest.raises(KeyError, match=shipped):
         agents.rl.load_shipped("nope")

@@ -28,6 +28,7 @@ from agents.rl_config import (
     policy_kwargs,
     rl_agent_config,
     shipped_agent_names,
+    training_seed_of,
 )
 from envs import spec
 
@@ -67,8 +68,18 @@ def test_the_default_run_trains_on_the_fast_interactive_family_with_batched_pred
         TrainAgentConfig(env_id="scalenet_sim/highway-v0")  # no density ranges to draw
 
 
+def test_the_highway_traffic_training_env_skips_the_inner_observation_too() -> None:
+    config = TrainAgentConfig(obs="graph", env_id=TRAIN_ENV_ID, vehicles_count=(5, 6))
+    kwargs = config.env_kwargs()
+    assert kwargs["inner_observation"] is False  # highway-random-density-v0 takes it now
+    env = gym.make(TRAIN_ENV_ID, **kwargs)
+    obs, _ = env.reset(seed=0)
+    assert not np.any(obs["observation"]) and obs["node_mask"][0]
+    env.close()
+
+
 def test_an_old_recipe_reads_with_the_old_behaviour() -> None:
-    for name in ("ppo", "ppo-pred", "dqn-pred"):  # shipped before the fields existed
+    for name in ("ppo", "ppo-pred", "dqn-pred-highway"):  # shipped before the fields existed
         recorded = json.loads((SHIPPED_AGENTS / name / "config.json").read_text())["config"]
         assert not set(LEGACY_FIELDS) & set(recorded)
         config = TrainAgentConfig.from_dict(recorded)
@@ -126,7 +137,19 @@ def test_every_ablation_agent_has_a_config_and_registers_once_shipped() -> None:
     assert rl_agent_config("dqn-pred-oracle").predictor == "oracle"
     with pytest.raises(KeyError, match="dqn-graph"):
         rl_agent_config("dqn-nothing")
-    assert {"ppo", "ppo-pred", "dqn-pred"} <= set(shipped_agent_names()) <= set(RL_AGENTS)
+    assert {"ppo", "ppo-pred", "dqn-pred-highway"} <= set(shipped_agent_names())
+    # every shipped name is an ablation agent, or another training seed of one, trained by the
+    # settings that define it
+    for name in shipped_agent_names():
+        base, seed = training_seed_of(name)
+        assert base in RL_AGENTS and seed is not None, name
+        recorded = json.loads((SHIPPED_AGENTS / name / "config.json").read_text())["config"]
+        assert recorded["seed"] == seed, name
+        for field, value in RL_AGENTS[base].items():
+            assert recorded.get(field, LEGACY_FIELDS.get(field)) == value, (name, field)
+    assert training_seed_of("dqn-graph-s2") == ("dqn-graph", 2)
+    assert training_seed_of("dqn-pred-cv-s11") == ("dqn-pred-cv", 11)
+    assert training_seed_of("lattice-cv") == ("lattice-cv", None)
 
 
 # ---------------------------------------------------------------------- the observations

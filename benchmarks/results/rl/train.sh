@@ -1,0 +1,47 @@
+#!/usr/bin/env bash
+# The ablation's DQN runs (issue 16), as they were run: two lanes, each one training process on
+# one thread, taking the next run of the queue below; a run that stopped resumes from its own
+# checkpoint, a finished one is skipped. Usage: bash benchmarks/results/rl/train.sh [RUNS_DIR]
+# (default runs/rl). TIMESTEPS overrides the budget of every run (default 20000).
+set -u
+runs=${1:-runs/rl}
+steps=${TIMESTEPS:-20000}
+mkdir -p "$runs"
+export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
+queue=(
+  "dqn-pred 0" "dqn-graph 0" "dqn-kinematics 0"
+  "dqn-pred 1" "dqn-graph 1" "dqn-kinematics 1"
+  "dqn-pred 2" "dqn-graph 2" "dqn-kinematics 2"
+  "dqn-pred-cv 0" "dqn-pred-cv 1" "dqn-pred-cv 2"
+  "dqn-pred-oracle 0"
+)
+declare -A args=(
+  [dqn-kinematics]="--obs kinematics"
+  [dqn-graph]="--obs graph"
+  [dqn-pred]="--obs graph+predictions --predictor scalenet"
+  [dqn-pred-cv]="--obs graph+predictions --predictor cv"
+  [dqn-pred-oracle]="--obs graph+predictions --predictor oracle"
+)
+lane() {
+  for i in "${!queue[@]}"; do
+    read -r name seed <<<"${queue[$i]}"
+    out="$runs/$name-s$seed"
+    # claim the run: the first lane to create its lock takes it
+    mkdir "$out.claim" 2>/dev/null || continue
+    [ -f "$out/config.json" ] && continue
+    resume=""
+    [ -f "$out/checkpoint.zip" ] && resume="--resume"
+    echo "$(date -u +%FT%TZ) lane $1 start $name seed $seed $resume" >>"$runs/queue.log"
+    # shellcheck disable=SC2086
+    scalenet-sim train-agent --out "$out" --algo dqn ${args[$name]} --seed "$seed" \
+      --timesteps "$steps" --n-envs 1 --vec-env dummy --no-progress $resume \
+      >>"$runs/$name-s$seed.log" 2>&1
+    echo "$(date -u +%FT%TZ) lane $1 end $name seed $seed rc $?" >>"$runs/queue.log"
+  done
+}
+rm -rf "$runs"/*.claim
+lane A &
+sleep 5
+lane B &
+wait
+rm -rf "$runs"/*.claim

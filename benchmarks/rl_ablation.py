@@ -1,0 +1,292 @@
+"""The RL ablation across training seeds (issue 16): what the representation and predictions add.
+
+Reads a sweep of the ablation's agents (``study-rl``: every training seed of every agent on the
+same seeded episodes) and reports each agent kind (``dqn-kinematics``, ``dqn-graph``,
+``dqn-pred``, …) across its **training seeds**: for each seed the rate over its episodes, then
+the mean over seeds with a Student-t 95 % CI over seeds (n − 1 degrees of freedom). A training
+seed is the unit: a CI over the episodes of one seed would say how well that one network is
+measured, not how reliably training produces it.
+
+Comparisons (``other − base``): the difference of the seed means with a Welch 95 % CI, and
+whether the two agents' seed CIs overlap (the issue's criterion). Beside them, for reference,
+the episode-paired difference of the kind means (every agent met the same traffic on episode k;
+bootstrap over episodes): it is narrower, and says only whether *these* networks differ.
+
+The learning curves (``curve.csv`` of each shipped agent: evaluation return and collision rate
+against steps) are drawn per kind, every seed and their mean.
+
+    python benchmarks/rl_ablation.py benchmarks/results/study/rl --out benchmarks/results/rl
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+from scipy import stats as sps
+
+from agents.rl_config import SHIPPED_AGENTS, training_seed_of
+from scalenet_sim.evaluation.stats import bootstrap_mean_ci
+from scalenet_sim.evaluation.store import read_episodes
+
+METRICS = ("collided", "near_misses_per_km", "mean_speed", "min_ttc", "episode_return")
+#: (base, other): other − base. graph vs kinematics: the representation; pred vs graph: the
+#: predictions; oracle and cv predictions against scalenet's.
+COMPARISONS = (
+    ("dqn-kinematics", "dqn-graph"),
+    ("dqn-graph", "dqn-pred"),
+    ("dqn-kinematics", "dqn-pred"),
+    ("dqn-pred-cv", "dqn-pred"),
+    ("dqn-pred", "dqn-pred-oracle"),
+    ("ppo-kinematics", "ppo-pred"),
+)
+
+
+def _finite(values: list[float]) -> list[float]:
+    return [v for v in values if math.isfinite(v)]
+
+
+def seed_ci(values: list[float]) -> dict:
+    """Mean of per-seed values and its Student-t 95 % CI over seeds (NaN interval below 2)."""
+    values = _finite(values)
+    n = len(values)
+    if n == 0:
+        return {
+            "n_seeds": 0,
+            "mean": math.nan,
+            "sd": math.nan,
+            "ci_low": math.nan,
+            "ci_high": math.nan,
+        }
+    mean = float(np.mean(values))
+    if n < 2:
+        return {"n_seeds": 1, "mean": mean, "sd": math.nan, "ci_low": math.nan, "ci_high": math.nan}
+    sd = float(np.std(values, ddof=1))
+    half = float(sps.t.ppf(0.975, n - 1)) * sd / math.sqrt(n)
+    return {"n_seeds": n, "mean": mean, "sd": sd, "ci_low": mean - half, "ci_high": mean + half}
+
+
+def welch_ci(base: list[float], other: list[float]) -> dict:
+    """``mean(other) − mean(base)`` over seeds, with a Welch 95 % CI (NaN below 2 seeds each)."""
+    a, b = np.asarray(_finite(base)), np.asarray(_finite(other))
+    if len(a) == 0 or len(b) == 0:
+        return {"diff": math.nan, "ci_low": math.nan, "ci_high": math.nan, "df": math.nan}
+    diff = float(b.mean() - a.mean())
+    if len(a) < 2 or len(b) < 2:
+        return {"diff": diff, "ci_low": math.nan, "ci_high": math.nan, "df": math.nan}
+    va, vb = a.var(ddof=1) / len(a), b.var(ddof=1) / len(b)
+    se = math.sqrt(va + vb)
+    if se == 0:
+        return {"diff": diff, "ci_low": diff, "ci_high": diff, "df": math.inf}
+    df = (va + vb) ** 2 / (va**2 / (len(a) - 1) + vb**2 / (len(b) - 1))
+    half = float(sps.t.ppf(0.975, df)) * se
+    return {"diff": diff, "ci_low": diff - half, "ci_high": diff + half, "df": float(df)}
+
+
+def per_seed(rows: list[dict]) -> dict:
+    """``{(kind, env, density): {seed: {metric: mean over the seed's episodes, "n": count}}}``."""
+    cells: dict = defaultdict(lambda: defaultdict(lambda: defaultdict(list)))
+    for row in rows:
+        if row["status"] != "ok":
+            continue
+        kind, seed = training_seed_of(row["agent"])
+        if seed is None:
+            continue
+        for metric in METRICS:
+            cells[(kind, row["env"], row["density"])][seed][metric].append(float(row[metric]))
+    return {
+        key: {
+            seed: {
+                **{
+                    m: float(np.mean(_finite(v))) if _finite(v) else math.nan
+                    for m, v in metrics.items()
+                },
+                "n": len(metrics["collided"]),
+            }
+            for seed, metrics in seeds.items()
+        }
+        for key, seeds in cells.items()
+    }
+
+
+def episode_paired(
+    rows: list[dict], base: str, other: str, env: str, density: str, metric: str
+) -> dict:
+    """Episode-paired difference of the kind means (every seed's episode k averaged), bootstrap."""
+    by: dict = defaultdict(lambda: defaultdict(list))
+    for row in rows:
+        if row["status"] != "ok" or row["env"] != env or row["density"] != density:
+            continue
+        kind, seed = training_seed_of(row["agent"])
+        if seed is not None and kind in (base, other) and math.isfinite(float(row[metric])):
+            by[row["episode"]][kind].append(float(row[metric]))
+    differences = [
+        float(np.mean(k[other]) - np.mean(k[base])) for k in by.values() if k[base] and k[other]
+    ]
+    mean, low, high, n = bootstrap_mean_ci(differences, rng=0)
+    return {"n_episodes": n, "diff": mean, "ci_low": low, "ci_high": high}
+
+
+def ablation(rows: list[dict]) -> dict:
+    """Every kind per cell across seeds, and every comparison of :data:`COMPARISONS` present."""
+    seeds = per_seed(rows)
+    kinds = sorted({kind for kind, _, _ in seeds})
+    cells = sorted({(env, density) for _, env, density in seeds}, key=lambda c: (c[0], float(c[1])))
+    result: dict = {"unit": "training seed", "metrics": list(METRICS), "cells": []}
+    for env, density in cells:
+        cell: dict = {"env": env, "density": density, "kinds": {}, "comparisons": []}
+        for kind in kinds:
+            by_seed = seeds.get((kind, env, density))
+            if not by_seed:
+                continue
+            cell["kinds"][kind] = {
+                "seeds": {str(s): v for s, v in sorted(by_seed.items())},
+                **{m: seed_ci([v[m] for v in by_seed.values()]) for m in METRICS},
+            }
+        for base, other in COMPARISONS:
+            if base not in cell["kinds"] or other not in cell["kinds"]:
+                continue
+            entry: dict = {"base": base, "other": other}
+            for metric in ("collided", "near_misses_per_km", "mean_speed"):
+                a = [v[metric] for v in seeds[(base, env, density)].values()]
+                b = [v[metric] for v in seeds[(other, env, density)].values()]
+                ca, cb = cell["kinds"][base][metric], cell["kinds"][other][metric]
+                overlap = not (ca["ci_high"] < cb["ci_low"] or cb["ci_high"] < ca["ci_low"])
+                entry[metric] = {
+                    "seeds": welch_ci(a, b),
+                    "seed_cis_overlap": bool(overlap) if math.isfinite(ca["ci_low"]) else None,
+                    "episodes_paired": episode_paired(rows, base, other, env, density, metric),
+                }
+            cell["comparisons"].append(entry)
+        result["cells"].append(cell)
+    return result
+
+
+def _fmt(entry: dict, digits: int = 2) -> str:
+    if not math.isfinite(entry.get("mean", entry.get("diff", math.nan))):
+        return "–"
+    value = entry.get("mean", entry.get("diff"))
+    if not math.isfinite(entry["ci_low"]):
+        return f"{value:.{digits}f}"
+    return f"{value:.{digits}f} [{entry['ci_low']:.{digits}f}, {entry['ci_high']:.{digits}f}]"
+
+
+def markdown(result: dict) -> str:
+    """The ablation tables: each kind across seeds, then the comparisons."""
+    lines = [
+        "Each kind: mean over training seeds of the per-seed rate, Student-t 95 % CI over seeds.",
+        "",
+        "| env | density | agent | seeds | episodes/seed | collision rate | near misses [1/km] "
+        "| mean speed [m/s] |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for cell in result["cells"]:
+        for kind, k in cell["kinds"].items():
+            episodes = sorted({v["n"] for v in k["seeds"].values()})
+            lines.append(
+                f"| {cell['env']} | {cell['density']} | {kind} | {k['collided']['n_seeds']} | "
+                f"{'/'.join(map(str, episodes))} | {_fmt(k['collided'])} | "
+                f"{_fmt(k['near_misses_per_km'])} | {_fmt(k['mean_speed'])} |"
+            )
+    lines += [
+        "",
+        "Comparisons, other − base: difference of the seed means, Welch 95 % CI over seeds; "
+        "whether the two seed CIs overlap; the episode-paired difference (bootstrap over "
+        "episodes, these networks only).",
+        "",
+        "| env | density | other − base | collision rate (seeds) | CIs overlap | collision rate "
+        "(episodes) | near misses (seeds) | near misses (episodes) | speed (seeds) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for cell in result["cells"]:
+        for c in cell["comparisons"]:
+            overlap = c["collided"]["seed_cis_overlap"]
+            lines.append(
+                f"| {cell['env']} | {cell['density']} | {c['other']} − {c['base']} | "
+                f"{_fmt(c['collided']['seeds'], 3)} | "
+                f"{'–' if overlap is None else ('yes' if overlap else 'no')} | "
+                f"{_fmt(c['collided']['episodes_paired'], 3)} | "
+                f"{_fmt(c['near_misses_per_km']['seeds'])} | "
+                f"{_fmt(c['near_misses_per_km']['episodes_paired'])} | "
+                f"{_fmt(c['mean_speed']['seeds'])} |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def read_curve(path: Path) -> dict[str, np.ndarray]:
+    with path.open(newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    return {key: np.array([float(r[key]) for r in rows]) for key in rows[0]} if rows else {}
+
+
+def plot_curves(agent_dirs: dict[str, dict[int, Path]], out: Path) -> Path | None:
+    """Evaluation return and collision rate against steps: every seed (thin) and the mean."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    curves = {
+        kind: {
+            seed: read_curve(d / "curve.csv")
+            for seed, d in dirs.items()
+            if (d / "curve.csv").is_file()
+        }
+        for kind, dirs in agent_dirs.items()
+    }
+    curves = {kind: c for kind, c in curves.items() if c}
+    if not curves:
+        return None
+    figure, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for i, (kind, seeds) in enumerate(sorted(curves.items())):
+        colour = f"C{i}"
+        for metric, axis in zip(("mean_return", "collision_rate"), axes, strict=True):
+            for curve in seeds.values():
+                axis.plot(curve["steps"], curve[metric], color=colour, alpha=0.3, lw=0.8)
+            length = min(len(c["steps"]) for c in seeds.values())
+            mean = np.mean([c[metric][:length] for c in seeds.values()], axis=0)
+            steps = next(iter(seeds.values()))["steps"][:length]
+            axis.plot(steps, mean, color=colour, lw=2, label=f"{kind} ({len(seeds)} seeds)")
+    axes[0].set(xlabel="training steps", ylabel="evaluation return (5 seeded episodes)")
+    axes[1].set(xlabel="training steps", ylabel="evaluation collision rate")
+    axes[0].legend(fontsize=8)
+    figure.suptitle("Learning curves: each training seed (thin) and their mean")
+    figure.tight_layout()
+    path = out / "curves.png"
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+    return path
+
+
+def shipped_runs(root: Path = SHIPPED_AGENTS) -> dict[str, dict[int, Path]]:
+    """``{kind: {training seed: agent directory}}`` of every shipped ablation agent."""
+    runs: dict[str, dict[int, Path]] = defaultdict(dict)
+    for recipe in sorted(root.glob("*/config.json")):
+        kind, seed = training_seed_of(recipe.parent.name)
+        if seed is not None and recipe.parent.name != "ppo":
+            runs[kind][seed] = recipe.parent
+    return dict(runs)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("folder", type=Path, help="a sweep folder of the ablation (episodes.csv)")
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/rl"))
+    args = parser.parse_args()
+    rows = read_episodes(args.folder / "episodes.csv")
+    result = ablation(rows)
+    result["sweep"] = str(args.folder)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "ablation.json").write_text(json.dumps(result, indent=2) + "\n")
+    (args.out / "ablation.md").write_text(markdown(result))
+    plot_curves(shipped_runs(), args.out)
+    print(markdown(result))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,121 @@
+"""benchmarks/rl_ablation.py: rates per training seed, CIs over seeds, comparisons (issue 16)."""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import stats as sps
+
+PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "rl_ablation.py"
+
+
+@pytest.fixture(scope="module")
+def ablation():
+    spec = importlib.util.spec_from_file_location("rl_ablation", PATH)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _rows(collided: dict[str, list[int]], density: str = "2.5", speed: float = 20.0) -> list[dict]:
+    """Episode rows: ``collided[agent][k]`` is episode k's outcome for that agent."""
+    rows = []
+    for agent, outcomes in collided.items():
+        for episode, c in enumerate(outcomes):
+            rows.append(
+                {
+                    "status": "ok",
+                    "agent": agent,
+                    "env": "e",
+                    "density": density,
+                    "episode": str(episode),
+                    "collided": str(float(c)),
+                    "near_misses_per_km": str(2.0 * c),
+                    "mean_speed": str(speed + episode),
+                    "min_ttc": "nan",
+                    "episode_return": "1.0",
+                }
+            )
+    return rows
+
+
+def test_the_unit_is_the_training_seed(ablation) -> None:
+    # three seeds of dqn-graph: per-seed rates 0.5, 0.25, 0.75; the CI is Student-t over them
+    rows = _rows(
+        {
+            "dqn-graph-s0": [1, 0, 1, 0],
+            "dqn-graph-s1": [1, 0, 0, 0],
+            "dqn-graph-s2": [1, 1, 1, 0],
+        }
+    )
+    rows.append({**rows[0], "status": "failed", "collided": "1.0"})  # failed rows are not counted
+    result = ablation.ablation(rows)
+    (cell,) = result["cells"]
+    graph = cell["kinds"]["dqn-graph"]
+    assert graph["seeds"]["1"]["collided"] == 0.25 and graph["seeds"]["0"]["n"] == 4
+    c = graph["collided"]
+    assert c["n_seeds"] == 3 and c["mean"] == pytest.approx(0.5)
+    half = sps.t.ppf(0.975, 2) * 0.25 / math.sqrt(3)
+    assert (c["ci_low"], c["ci_high"]) == pytest.approx((0.5 - half, 0.5 + half))
+    assert cell["comparisons"] == []  # no second kind to compare with
+
+
+def test_comparisons_welch_overlap_and_episode_pairing(ablation) -> None:
+    rows = _rows(
+        {
+            "dqn-graph-s0": [1, 1, 1, 0],
+            "dqn-graph-s1": [1, 1, 0, 1],
+            "dqn-graph-s2": [1, 1, 1, 1],
+            "dqn-pred-s0": [0, 0, 0, 0],
+            "dqn-pred-s1": [0, 0, 1, 0],
+            "dqn-pred-s2": [0, 0, 0, 0],
+            "lattice-cv": [1, 1, 1, 1],  # not an ablation agent: ignored
+        }
+    )
+    result = ablation.ablation(rows)
+    (cell,) = result["cells"]
+    assert set(cell["kinds"]) == {"dqn-graph", "dqn-pred"}
+    (comparison,) = cell["comparisons"]
+    assert (comparison["base"], comparison["other"]) == ("dqn-graph", "dqn-pred")
+    seeds = comparison["collided"]["seeds"]
+    a, b = np.array([0.75, 0.75, 1.0]), np.array([0.0, 0.25, 0.0])
+    welch = sps.ttest_ind(b, a, equal_var=False)
+    assert seeds["diff"] == pytest.approx(b.mean() - a.mean())
+    assert seeds["df"] == pytest.approx(welch.df)
+    assert seeds["ci_high"] < 0  # clearly fewer collisions across seeds
+    assert comparison["collided"]["seed_cis_overlap"] is False
+    paired = comparison["collided"]["episodes_paired"]
+    assert paired["n_episodes"] == 4
+    # per episode, the seeds' mean of pred minus that of graph: ep. 2 is 1/3 − 2/3, ep. 3 0 − 2/3
+    assert paired["diff"] == pytest.approx(np.mean([-1.0, -1.0, -1 / 3, -2 / 3]))
+    assert "dqn-pred − dqn-graph" in ablation.markdown(result)
+
+
+def test_one_seed_gives_no_interval_and_no_overlap_verdict(ablation) -> None:
+    rows = _rows({"dqn-graph-s0": [1, 0], "dqn-pred-s0": [0, 0]})
+    (cell,) = ablation.ablation(rows)["cells"]
+    assert math.isnan(cell["kinds"]["dqn-pred"]["collided"]["ci_low"])
+    (comparison,) = cell["comparisons"]
+    assert comparison["collided"]["seed_cis_overlap"] is None
+    assert comparison["collided"]["seeds"]["diff"] == pytest.approx(-0.5)
+    assert math.isnan(comparison["collided"]["seeds"]["ci_low"])
+    assert "| – |" in ablation.markdown(ablation.ablation(rows))
+
+
+def test_curves_are_drawn_per_kind(ablation, tmp_path) -> None:
+    runs = {}
+    for seed in (0, 1):
+        d = tmp_path / f"dqn-graph-s{seed}"
+        d.mkdir()
+        (d / "curve.csv").write_text(
+            "steps,mean_return,collision_rate,mean_speed,wall_s,eval_s\n"
+            f"2000,{seed},1.0,20,1,1\n4000,{seed + 1},0.5,21,2,1\n"
+        )
+        runs.setdefault("dqn-graph", {})[seed] = d
+    path = ablation.plot_curves(runs, tmp_path)
+    assert path is not None and path.stat().st_size > 0
+    assert ablation.plot_curves({"dqn-pred": {0: tmp_path / "missing"}}, tmp_path) is None
