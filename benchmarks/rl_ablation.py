@@ -13,7 +13,9 @@ the episode-paired difference of the kind means (every agent met the same traffi
 bootstrap over episodes): it is narrower, and says only whether *these* networks differ.
 
 The learning curves (``curve.csv`` of each shipped agent: evaluation return and collision rate
-against steps) are drawn per kind, every seed and their mean.
+against steps) are drawn per kind, every seed and their mean (``curves.png``); each seed's
+collision rate against its mean speed per density, the trade-off each run settled on
+(``speed_risk.png``).
 
     python benchmarks/rl_ablation.py benchmarks/results/study/rl --out benchmarks/results/rl
 """
@@ -263,6 +265,44 @@ def plot_curves(agent_dirs: dict[str, dict[int, Path]], out: Path) -> Path | Non
     return path
 
 
+def plot_speed_risk(result: dict, out: Path) -> Path | None:
+    """Each training seed's collision rate against its mean speed, per density: the trade-off."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cells = result["cells"]
+    if not cells:
+        return None
+    figure, axes = plt.subplots(1, len(cells), figsize=(5.5 * len(cells), 4), squeeze=False)
+    kinds = sorted({kind for cell in cells for kind in cell["kinds"]})
+    for axis, cell in zip(axes[0], cells, strict=True):
+        for i, kind in enumerate(kinds):
+            seeds = cell["kinds"].get(kind, {}).get("seeds", {})
+            if not seeds:
+                continue
+            speed = [v["mean_speed"] for v in seeds.values()]
+            risk = [v["collided"] for v in seeds.values()]
+            axis.scatter(speed, risk, color=f"C{i}", label=kind, s=40)
+            for seed, x, y in zip(seeds, speed, risk, strict=True):
+                axis.annotate(
+                    f"s{seed}", (x, y), fontsize=7, xytext=(3, 3), textcoords="offset points"
+                )
+        axis.set(
+            xlabel="mean speed [m/s]",
+            ylabel="collision rate",
+            title=f"{cell['env']}, density {cell['density']}",
+        )
+        axis.legend(fontsize=8)
+    figure.suptitle("Each training seed: collision rate against mean speed")
+    figure.tight_layout()
+    path = out / "speed_risk.png"
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+    return path
+
+
 def shipped_runs(root: Path = SHIPPED_AGENTS) -> dict[str, dict[int, Path]]:
     """``{kind: {training seed: agent directory}}`` of every shipped ablation agent."""
     runs: dict[str, dict[int, Path]] = defaultdict(dict)
@@ -285,6 +325,7 @@ def main() -> None:
     (args.out / "ablation.json").write_text(json.dumps(result, indent=2) + "\n")
     (args.out / "ablation.md").write_text(markdown(result))
     plot_curves(shipped_runs(), args.out)
+    plot_speed_risk(result, args.out)
     print(markdown(result))
 
 

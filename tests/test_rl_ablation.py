@@ -64,7 +64,7 @@ def test_the_unit_is_the_training_seed(ablation) -> None:
     assert cell["comparisons"] == []  # no second kind to compare with
 
 
-def test_comparisons_welch_overlap_and_episode_pairing(ablation) -> None:
+def test_comparisons_welch_overlap_and_episode_pairing(ablation, tmp_path) -> None:
     rows = _rows(
         {
             "dqn-graph-s0": [1, 1, 1, 0],
@@ -93,6 +93,8 @@ def test_comparisons_welch_overlap_and_episode_pairing(ablation) -> None:
     # per episode, the seeds' mean of pred minus that of graph: ep. 2 is 1/3 − 2/3, ep. 3 0 − 2/3
     assert paired["diff"] == pytest.approx(np.mean([-1.0, -1.0, -1 / 3, -2 / 3]))
     assert "dqn-pred − dqn-graph" in ablation.markdown(result)
+    figure = ablation.plot_speed_risk(result, tmp_path)
+    assert figure is not None and figure.stat().st_size > 0
 
 
 def test_one_seed_gives_no_interval_and_no_overlap_verdict(ablation) -> None:
