@@ -18,13 +18,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import time
 from collections import deque
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+from rl_speed import cpu_model  # benchmarks/ is on the path of a script run from it
 
 import agents
 import scalenet_sim  # noqa: F401  (registers the ids)
@@ -37,16 +37,6 @@ from scalenet_sim.predictors import load_predictor
 ROOT = Path(__file__).resolve().parent
 LATTICE = 0.2  # [s] highway-fast's frame spacing (5 Hz)
 HORIZONS = (1.0, 2.0, 3.0, 4.0)
-
-
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:  # pragma: no cover - not Linux
-        pass
-    return platform.processor() or platform.machine()
 
 
 def wrapper_of(env: gym.Env) -> ScaleNetObservation:
@@ -163,7 +153,7 @@ def main() -> None:
             for key, v in grid_error.items()
         },
         "wall_s": round(wall, 1),
-        "machine": _cpu_model(),
+        "machine": cpu_model(),
     }
     for name in predictors:
         entry = {}

@@ -23,7 +23,6 @@ collision rate against its mean speed per density, the trade-off each run settle
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 from collections import defaultdict
@@ -32,6 +31,7 @@ from pathlib import Path
 import numpy as np
 from scipy import stats as sps
 
+from agents.rl import read_curve
 from agents.rl_config import SHIPPED_AGENTS, training_seed_of
 from scalenet_sim.evaluation.stats import bootstrap_mean_ci
 from scalenet_sim.evaluation.store import read_episodes
@@ -220,12 +220,6 @@ def markdown(result: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def read_curve(path: Path) -> dict[str, np.ndarray]:
-    with path.open(newline="") as handle:
-        rows = list(csv.DictReader(handle))
-    return {key: np.array([float(r[key]) for r in rows]) for key in rows[0]} if rows else {}
-
-
 def plot_curves(agent_dirs: dict[str, dict[int, Path]], out: Path) -> Path | None:
     """Evaluation return and collision rate against steps: every seed (thin) and the mean."""
     import matplotlib
@@ -233,12 +227,11 @@ def plot_curves(agent_dirs: dict[str, dict[int, Path]], out: Path) -> Path | Non
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    def columns(rows: list[dict[str, float]]) -> dict[str, np.ndarray]:
+        return {key: np.array([row[key] for row in rows]) for key in rows[0]}
+
     curves = {
-        kind: {
-            seed: read_curve(d / "curve.csv")
-            for seed, d in dirs.items()
-            if (d / "curve.csv").is_file()
-        }
+        kind: {seed: columns(rows) for seed, d in dirs.items() if (rows := read_curve(d))}
         for kind, dirs in agent_dirs.items()
     }
     curves = {kind: c for kind, c in curves.items() if c}
