@@ -266,6 +266,15 @@ RL_AGENTS: dict[str, dict[str, Any]] = {
         "eval_episodes": 3,
     },
 }
+#: The same DQN ablation at the issue's budget, 5·10⁴ steps (``dqn-pred-50k``, …): its own
+#: names, so the 2·10⁴-step agents stay shipped and the two budgets can be compared.
+LONG_BUDGET = 50_000
+RL_AGENTS.update(
+    {
+        f"{name}-50k": {**RL_AGENTS[name], "total_timesteps": LONG_BUDGET}
+        for name in ("dqn-kinematics", "dqn-graph", "dqn-pred", "dqn-pred-cv", "dqn-pred-oracle")
+    }
+)
 
 #: The agents shipped with the package, one directory each (``agents/checkpoints/<name>``).
 SHIPPED_AGENTS = Path(__file__).resolve().parent / "checkpoints"

@@ -18,6 +18,10 @@ collision rate against its mean speed per density, the trade-off each run settle
 (``speed_risk.png``).
 
     python benchmarks/rl_ablation.py benchmarks/results/study/rl --out benchmarks/results/rl
+
+Several sweep folders may be given (the 5·10⁴-step agents' ``study-rl50k`` beside
+``study-rl``): comparisons are made within each budget, and each kind against itself trained
+longer (``dqn-pred`` → ``dqn-pred-50k``).
 """
 
 from __future__ import annotations
@@ -47,6 +51,31 @@ COMPARISONS = (
     ("dqn-pred", "dqn-pred-oracle"),
     ("ppo-kinematics", "ppo-pred"),
 )
+#: The budgets' name suffixes (agents.rl_config.RL_AGENTS): "" the 2·10⁴-step agents, "-50k"
+#: the 5·10⁴-step ones. Every comparison is made within a budget; across budgets, each kind
+#: against itself trained longer.
+BUDGET_SUFFIXES = ("", "-50k")
+
+
+def comparisons(kinds: set[str] | list[str]) -> list[tuple[str, str]]:
+    """The ``(base, other)`` pairs among ``kinds``.
+
+    :data:`COMPARISONS` within each budget, then each kind against its longer-trained self.
+    """
+    kinds = set(kinds)
+    pairs = [
+        (base + suffix, other + suffix)
+        for suffix in BUDGET_SUFFIXES
+        for base, other in COMPARISONS
+        if base + suffix in kinds and other + suffix in kinds
+    ]
+    short, long = BUDGET_SUFFIXES
+    pairs += [
+        (kind + short, kind + long)
+        for kind in sorted(k for k in kinds if not k.endswith(long))
+        if kind + long in kinds
+    ]
+    return pairs
 
 
 def _finite(values: list[float]) -> list[float]:
@@ -150,9 +179,7 @@ def ablation(rows: list[dict]) -> dict:
                 "seeds": {str(s): v for s, v in sorted(by_seed.items())},
                 **{m: seed_ci([v[m] for v in by_seed.values()]) for m in METRICS},
             }
-        for base, other in COMPARISONS:
-            if base not in cell["kinds"] or other not in cell["kinds"]:
-                continue
+        for base, other in comparisons(cell["kinds"]):
             entry: dict = {"base": base, "other": other}
             for metric in ("collided", "near_misses_per_km", "mean_speed"):
                 a = [v[metric] for v in seeds[(base, env, density)].values()]
@@ -296,28 +323,45 @@ def plot_speed_risk(result: dict, out: Path) -> Path | None:
     return path
 
 
-def shipped_runs(root: Path = SHIPPED_AGENTS) -> dict[str, dict[int, Path]]:
-    """``{kind: {training seed: agent directory}}`` of every shipped ablation agent."""
+def shipped_runs(
+    root: Path = SHIPPED_AGENTS, kinds: set[str] | None = None
+) -> dict[str, dict[int, Path]]:
+    """``{kind: {training seed: agent directory}}`` of every shipped ablation agent.
+
+    Only those of ``kinds``, where given.
+    """
     runs: dict[str, dict[int, Path]] = defaultdict(dict)
     for recipe in sorted(root.glob("*/config.json")):
         kind, seed = training_seed_of(recipe.parent.name)
-        if seed is not None and recipe.parent.name != "ppo":
+        if seed is not None and recipe.parent.name != "ppo" and (kinds is None or kind in kinds):
             runs[kind][seed] = recipe.parent
     return dict(runs)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("folder", type=Path, help="a sweep folder of the ablation (episodes.csv)")
+    parser.add_argument(
+        "folders",
+        type=Path,
+        nargs="+",
+        help="sweep folders of the ablation (episodes.csv each; the same seeded episodes, so "
+        "that agents of different sweeps pair episode by episode)",
+    )
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/rl"))
     args = parser.parse_args()
-    rows = read_episodes(args.folder / "episodes.csv")
+    rows = []
+    for folder in args.folders:
+        path = folder / "episodes.csv"
+        if not path.is_file():
+            parser.error(f"{path} does not exist: each folder must be a sweep's output")
+        rows += read_episodes(path)
     result = ablation(rows)
-    result["sweep"] = str(args.folder)
+    result["sweep"] = [str(folder) for folder in args.folders]
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "ablation.json").write_text(json.dumps(result, indent=2) + "\n")
     (args.out / "ablation.md").write_text(markdown(result))
-    plot_curves(shipped_runs(), args.out)
+    kinds = {kind for cell in result["cells"] for kind in cell["kinds"]}
+    plot_curves(shipped_runs(kinds=kinds), args.out)
     plot_speed_risk(result, args.out)
     print(markdown(result))
 

@@ -121,3 +121,30 @@ def test_curves_are_drawn_per_kind(ablation, tmp_path) -> None:
     path = ablation.plot_curves(runs, tmp_path)
     assert path is not None and path.stat().st_size > 0
     assert ablation.plot_curves({"dqn-pred": {0: tmp_path / "missing"}}, tmp_path) is None
+
+
+def test_budgets_are_compared_within_and_each_kind_against_its_longer_run(ablation) -> None:
+    pairs = ablation.comparisons(
+        {"dqn-graph", "dqn-pred", "dqn-graph-50k", "dqn-pred-50k", "dqn-kinematics"}
+    )
+    assert ("dqn-graph", "dqn-pred") in pairs and ("dqn-graph-50k", "dqn-pred-50k") in pairs
+    assert ("dqn-graph", "dqn-graph-50k") in pairs and ("dqn-pred", "dqn-pred-50k") in pairs
+    # never across budgets and kinds at once, and nothing for a kind trained at one budget only
+    assert ("dqn-graph", "dqn-pred-50k") not in pairs
+    assert not [p for p in pairs if "dqn-kinematics-50k" in p]
+    assert ("dqn-kinematics", "dqn-graph") in pairs
+    rows = _rows({"dqn-pred-s0": [1, 1], "dqn-pred-50k-s0": [0, 1], "dqn-graph-50k-s1": [0, 0]})
+    (cell,) = ablation.ablation(rows)["cells"]
+    assert set(cell["kinds"]) == {"dqn-pred", "dqn-pred-50k", "dqn-graph-50k"}
+    by_pair = {(c["base"], c["other"]): c for c in cell["comparisons"]}
+    assert set(by_pair) == {("dqn-graph-50k", "dqn-pred-50k"), ("dqn-pred", "dqn-pred-50k")}
+    assert by_pair[("dqn-pred", "dqn-pred-50k")]["collided"]["seeds"]["diff"] == -0.5
+
+
+def test_main_names_a_folder_that_is_not_a_sweep(ablation, tmp_path, monkeypatch, capsys):
+    import sys
+
+    monkeypatch.setattr(sys, "argv", ["rl_ablation", str(tmp_path / "nothing")])
+    with pytest.raises(SystemExit):
+        ablation.main()
+    assert "nothing/episodes.csv does not exist" in capsys.readouterr().err

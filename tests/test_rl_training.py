@@ -150,6 +150,11 @@ def test_every_ablation_agent_has_a_config_and_registers_once_shipped() -> None:
     assert training_seed_of("dqn-graph-s2") == ("dqn-graph", 2)
     assert training_seed_of("dqn-pred-cv-s11") == ("dqn-pred-cv", 11)
     assert training_seed_of("lattice-cv") == ("lattice-cv", None)
+    # the 5·10⁴-step ablation: the same configs at their own names and budget
+    assert training_seed_of("dqn-pred-50k-s1") == ("dqn-pred-50k", 1)
+    long, short = rl_agent_config("dqn-pred-50k"), rl_agent_config("dqn-pred")
+    assert long.total_timesteps == 50_000 and short.total_timesteps == 20_000
+    assert dataclasses.replace(long, total_timesteps=20_000) == short
 
 
 # ---------------------------------------------------------------------- the observations

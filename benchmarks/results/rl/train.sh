@@ -2,7 +2,8 @@
 # The ablation's DQN runs (issue 16), as they were run: two lanes, each one training process on
 # one thread, taking the next run of the queue below; a run that stopped resumes from its own
 # checkpoint, a finished one is skipped. Usage: bash benchmarks/results/rl/train.sh [RUNS_DIR]
-# (default runs/rl). TIMESTEPS overrides the budget of every run (default 20000).
+# (default runs/rl). TIMESTEPS overrides the budget of every run (default 20000); QUEUE, a
+# comma-separated list of "<agent> <seed>" items, replaces the queue below (its order too).
 set -u
 runs=${1:-runs/rl}
 steps=${TIMESTEPS:-20000}
@@ -15,6 +16,9 @@ queue=(
   "dqn-pred-cv 0" "dqn-pred-cv 1" "dqn-pred-cv 2"
   "dqn-pred-oracle 0"
 )
+if [ -n "${QUEUE:-}" ]; then
+  IFS=, read -r -a queue <<<"$QUEUE"
+fi
 declare -A args=(
   [dqn-kinematics]="--obs kinematics"
   [dqn-graph]="--obs graph"
