@@ -21,7 +21,8 @@ from scalenet_sim.evaluation import SweepConfig, run_sweep
 
 ROOT = Path(__file__).resolve().parent
 DENSITIES = (0.75, 1.5, 2.5)
-AGENTS = "idm,planner-cv,planner-scalenet,planner-oracle,ppo,ppo-pred,dqn-pred"
+#: dqn-pred-highway is the DQN of the committed results (named dqn-pred when they were written)
+AGENTS = "idm,planner-cv,planner-scalenet,planner-oracle,ppo,ppo-pred,dqn-pred-highway"
 
 
 def main() -> None:

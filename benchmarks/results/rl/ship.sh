@@ -7,10 +7,19 @@
 # is the bare name (dqn-pred), seed k is <name>-s<k>. Nothing already shipped is replaced.
 # SUFFIX names another budget's agents (SUFFIX=-50k: the 5·10⁴-step runs ship as dqn-pred-50k,
 # dqn-pred-50k-s1, …, the names agents.rl_config.RL_AGENTS gives that budget).
-# Usage: [SUFFIX=-50k] bash benchmarks/results/rl/ship.sh [RUNS_DIR]
+# CHECKPOINT=final ships each run's final model instead of its best evaluation (the 5·10⁴-step
+# agents: chosen before their evaluation, so that no selection on 5 noisy episodes, which at
+# 2·10⁴ steps favoured speed bought with risk, enters the comparison).
+# Usage: [SUFFIX=-50k] [CHECKPOINT=best|final] bash benchmarks/results/rl/ship.sh [RUNS_DIR]
 set -eu
 runs=${1:-runs/rl}
 suffix=${SUFFIX:-}
+checkpoint=${CHECKPOINT:-best}
+case $checkpoint in
+  best) from=best ;;
+  final) from=. ;;
+  *) echo "CHECKPOINT must be best or final; got '$checkpoint'" >&2; exit 2 ;;
+esac
 for run in "$runs"/dqn-*-s[0-9]*/; do
   run=${run%/}
   [ -f "$run/config.json" ] || { echo "skip $run: not finished"; continue; }
@@ -20,7 +29,7 @@ for run in "$runs"/dqn-*-s[0-9]*/; do
   [ "$seed" = 0 ] && dst=agents/checkpoints/$base$suffix
   if [ -e "$dst" ]; then echo "skip $run: $dst exists"; continue; fi
   mkdir -p "$dst"
-  cp "$run"/best/{config.json,policy.safetensors} "$dst"/
+  cp "$run/$from"/{config.json,policy.safetensors} "$dst"/
   cp "$run"/{curve.csv,curve.png,training_curve.png} "$dst"/
   echo "shipped $run -> $dst"
 done
