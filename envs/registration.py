@@ -145,6 +145,7 @@ def make_scalenet_env(
     render_mode: str | None = None,
     warmup_s: float = 0.0,
     inner_observation: bool = True,
+    warmup_redraws: int = 10,
 ) -> gym.Env:
     """Entry point of every ``scalenet_sim/<id>``: the highway-env id wrapped for prediction."""
     from envs.wrapper import ScaleNetObservation
@@ -157,6 +158,7 @@ def make_scalenet_env(
         radius=radius,
         warmup_s=warmup_s,
         inner_observation=inner_observation,
+        warmup_redraws=warmup_redraws,
     )
 
 
@@ -172,6 +174,7 @@ def make_traffic_env(
     warmup_s: float = 5.0,
     render_mode: str | None = None,
     inner_observation: bool = True,
+    warmup_redraws: int = 10,
 ) -> gym.Env:
     """Entry point of the interacting-traffic ids (``highway-interactive-v0`` and kin).
 
@@ -198,6 +201,7 @@ def make_traffic_env(
         radius=radius,
         warmup_s=warmup_s,
         inner_observation=inner_observation,
+        warmup_redraws=warmup_redraws,
     )
 
 
@@ -211,6 +215,7 @@ def make_random_density_env(
     render_mode: str | None = None,
     warmup_s: float = 0.0,
     inner_observation: bool = True,
+    warmup_redraws: int = 10,
 ) -> gym.Env:
     """Entry point of ``scalenet_sim/highway-random-density-v0``: highway-env's own traffic.
 
@@ -230,6 +235,7 @@ def make_random_density_env(
         warmup_s,
         render_mode,
         inner_observation,
+        warmup_redraws,
     )
 
 

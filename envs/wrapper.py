@@ -147,7 +147,13 @@ class ScaleNetObservation(gym.Wrapper):
         warmup_s: [s] simulated at every reset before the first observation, the ego driven by
             IDM/MOBIL (:func:`envs.highway.warm_up`): traffic settles from its spawn transient
             and every vehicle has a full history; the episode's ``duration`` counts from after
-            it, and ``info`` says ``warmup_s`` and whether the ego crashed during it.
+            it, and ``info`` says ``warmup_s``, ``warmup_redraws`` and whether the ego crashed
+            during it (``warmup_crashed``).
+        warmup_redraws: at most this many times, a scene whose warm-up crashed the ego (the
+            IDM/MOBIL stand-in, before any agent acts) is drawn anew (the env reset again
+            without a seed: its generators go on, so the episode is still a function of the
+            reset's seed) and warmed up again, so that no episode starts with a crash no agent
+            could avoid. 0 keeps the crashed start (``info["warmup_crashed"]`` True).
         defer_prediction: build the scene and the graph but do not run the predictor:
             ``predictions`` and ``prediction_mask`` stay 0 and ``info[PENDING]`` holds the
             predictor's input, for a vector wrapper of :mod:`envs.vector` that predicts every
@@ -166,6 +172,7 @@ class ScaleNetObservation(gym.Wrapper):
         warmup_s: float = 0.0,
         defer_prediction: bool = False,
         inner_observation: bool = True,
+        warmup_redraws: int = 10,
     ) -> None:
         check_single_agent(env)
         if not isinstance(inner_observation, bool):
@@ -183,6 +190,13 @@ class ScaleNetObservation(gym.Wrapper):
         ):
             raise ValueError(f"warmup_s must be a number of seconds >= 0; got {warmup_s!r}")
         self.warmup_s = float(warmup_s)
+        if (
+            isinstance(warmup_redraws, bool)
+            or not isinstance(warmup_redraws, int)
+            or (warmup_redraws < 0)
+        ):
+            raise ValueError(f"warmup_redraws must be an integer >= 0; got {warmup_redraws!r}")
+        self.warmup_redraws = warmup_redraws
         self.oracle = isinstance(predictor, str) and predictor == ORACLE
         self._predictor_source = predictor
         self.defer_prediction = False
@@ -244,6 +258,31 @@ class ScaleNetObservation(gym.Wrapper):
         config = self.env.unwrapped.config
         fit_simulation_frequency(config, user=config)  # refuses; never changes the config here
         obs, info = self.env.reset(seed=seed, options=options)
+        redraws = 0
+        while True:
+            obs, crashed = self._start_episode(obs)
+            if not crashed or redraws >= self.warmup_redraws:
+                break
+            # the ego crashed before any agent acted: draw the scene anew (no seed: the env's
+            # generators go on from this reset's, so the episode still follows from its seed)
+            redraws += 1
+            obs, info = self.env.reset(options=options)
+        if self.warmup_s > 0:
+            info = {
+                **info,
+                "warmup_s": self.warmup_s,
+                "warmup_crashed": crashed,
+                "warmup_redraws": redraws,
+            }
+        self._last_action = None
+        return self._observe(obs, info)
+
+    def _start_episode(self, obs: Any) -> tuple[Any, bool]:
+        """Start the history and warm up after the env's reset.
+
+        Returns:
+            The inner observation, and whether the warm-up crashed the ego.
+        """
         base = self.env.unwrapped
         if not self.inner_observation:
             skip_inner_observation(base)
@@ -251,14 +290,12 @@ class ScaleNetObservation(gym.Wrapper):
         self.history.reset()
         on_frames(base, self._record_frame)
         self.history.record(frame_time(base), base.road.vehicles)
-        if self.warmup_s > 0:
-            ego = base.vehicle
-            warm_up(base, self.warmup_s, lambda stand_in: self.history.alias(stand_in, ego))
-            self.history.record(frame_time(base), base.road.vehicles)
-            obs = observe_inner(base)
-            info = {**info, "warmup_s": self.warmup_s, "warmup_crashed": bool(ego.crashed)}
-        self._last_action = None
-        return self._observe(obs, info)
+        if self.warmup_s <= 0:
+            return obs, False
+        ego = base.vehicle
+        warm_up(base, self.warmup_s, lambda stand_in: self.history.alias(stand_in, ego))
+        self.history.record(frame_time(base), base.road.vehicles)
+        return observe_inner(base), bool(ego.crashed)
 
     def resync(self) -> tuple[dict, dict]:
         """Forget the history and observe the road as it is now (``observation`` left None).

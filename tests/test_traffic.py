@@ -125,6 +125,59 @@ def test_the_warm_up_fills_every_history_and_the_duration_counts_after_it() -> N
         gym.make("scalenet_sim/highway-v0", predictor="cv", warmup_s=-1)
 
 
+#: An episode of study-rl (density 2.0, episode 9: its seed) whose 5 s warm-up crashes the ego
+#: (highway-env 1.12.2): every agent of that sweep "collided" at t = 0, before its first decision.
+WARMUP_CRASH = {"seed": 3443909322, "vehicles_count": 40, "vehicles_density": 2.0}
+
+
+@pytest.mark.slow
+def test_a_scene_whose_warm_up_crashes_the_ego_is_drawn_anew() -> None:
+    config = {k: WARMUP_CRASH[k] for k in ("vehicles_count", "vehicles_density")}
+    config.update(policy_frequency=1, duration=30)
+    kept = gym.make(
+        "scalenet_sim/highway-interactive-v0", predictor="cv", config=config, warmup_redraws=0
+    )
+    _, info = kept.reset(seed=WARMUP_CRASH["seed"])
+    assert info["warmup_crashed"] is True and info["warmup_redraws"] == 0
+    assert kept.unwrapped.vehicle.crashed
+    observations = []
+    for _ in range(2):  # twice: the redrawn episode is still a function of the seed
+        env = gym.make("scalenet_sim/highway-interactive-v0", predictor="cv", config=config)
+        obs, info = env.reset(seed=WARMUP_CRASH["seed"])
+        assert info["warmup_crashed"] is False and info["warmup_redraws"] >= 1
+        assert not env.unwrapped.vehicle.crashed and env.unwrapped.time == 0.0
+        assert env.unwrapped.config["vehicles_density"] == 2.0  # the sweep's setting kept
+        assert obs["history_mask"][:, 0].all()  # the new scene's full warm-up history
+        observations.append(obs)
+    for key, value in observations[0].items():
+        np.testing.assert_array_equal(value, observations[1][key], err_msg=key)
+
+
+def test_warm_up_redraws_stop_at_the_limit_and_are_checked(monkeypatch) -> None:
+    import envs.wrapper as wrapper
+
+    real, calls = wrapper.warm_up, []
+
+    def crashing(base, seconds, on_stand_in=None):  # every warm-up "crashes" the ego
+        frames = real(base, seconds, on_stand_in)
+        base.vehicle.crashed = True
+        calls.append(base.steps)
+        return frames
+
+    monkeypatch.setattr(wrapper, "warm_up", crashing)
+    env = gym.make("scalenet_sim/highway-v0", predictor="cv", warmup_s=0.5, warmup_redraws=2,
+                   config={"vehicles_count": 5})  # fmt: skip
+    _, info = env.reset(seed=0)
+    assert len(calls) == 3 and info["warmup_redraws"] == 2 and info["warmup_crashed"] is True
+    _, info = gym.make(
+        "scalenet_sim/highway-v0", predictor="cv", config={"vehicles_count": 5}
+    ).reset(seed=0)
+    assert "warmup_redraws" not in info and len(calls) == 3  # no warm-up, nothing redrawn
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="warmup_redraws must be an integer >= 0"):
+            gym.make("scalenet_sim/highway-v0", predictor="cv", warmup_redraws=bad)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("env_id", sorted(TRAFFIC_IDS))
 def test_the_traffic_ids_pass_the_checkers(env_id: str) -> None:
