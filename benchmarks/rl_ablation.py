@@ -19,6 +19,11 @@ collision rate against its mean speed per density, the trade-off each run settle
 
     python benchmarks/rl_ablation.py benchmarks/results/study/rl --out benchmarks/results/rl
 
+Episodes that began with the ego already crashed (a collision at 0.0 s, before any decision:
+warm-ups that crashed the ego in sweeps run before ``warmup_redraws``, alike for every agent)
+are left out for every agent (``dropped_episodes`` lists them; ``--keep-warmup-crashes`` keeps
+them), so that every agent is scored on the same episodes whichever sweep its rows came from.
+
 Several sweep folders may be given (the 5·10⁴-step agents' ``study-rl50k`` beside
 ``study-rl``): comparisons are made within each budget, and each kind against itself trained
 longer (``dqn-pred`` → ``dqn-pred-50k``).
@@ -163,12 +168,39 @@ def episode_paired(
     return {"n_episodes": n, "diff": mean, "ci_low": low, "ci_high": high}
 
 
-def ablation(rows: list[dict]) -> dict:
-    """Every kind per cell across seeds, and every comparison of :data:`COMPARISONS` present."""
+def crashed_at_start(rows: list[dict]) -> set[tuple[str, str, str]]:
+    """``(env, density, episode)`` of every episode some agent began crashed (0.0 s)."""
+    return {
+        (row["env"], row["density"], row["episode"])
+        for row in rows
+        if row["status"] == "ok"
+        and float(row["collided"]) > 0
+        and float(row.get("time_to_first_collision", "nan")) == 0.0
+    }
+
+
+def ablation(rows: list[dict], drop_crashed_at_start: bool = True) -> dict:
+    """Every kind per cell across seeds, and every comparison of :data:`comparisons` present.
+
+    Args:
+        rows: episode rows of one or more sweeps of the ablation.
+        drop_crashed_at_start: leave out, for every agent, each episode that some agent began
+            crashed (:func:`crashed_at_start`); ``result["dropped_episodes"]`` lists them.
+    """
+    dropped = crashed_at_start(rows) if drop_crashed_at_start else set()
+    rows = [r for r in rows if (r["env"], r["density"], r["episode"]) not in dropped]
     seeds = per_seed(rows)
     kinds = sorted({kind for kind, _, _ in seeds})
     cells = sorted({(env, density) for _, env, density in seeds}, key=lambda c: (c[0], float(c[1])))
-    result: dict = {"unit": "training seed", "metrics": list(METRICS), "cells": []}
+    result: dict = {
+        "unit": "training seed",
+        "metrics": list(METRICS),
+        "dropped_episodes": [
+            {"env": e, "density": d, "episode": int(k)}
+            for e, d, k in sorted(dropped, key=lambda c: (c[0], float(c[1]), int(c[2])))
+        ],
+        "cells": [],
+    }
     for env, density in cells:
         cell: dict = {"env": env, "density": density, "kinds": {}, "comparisons": []}
         for kind in kinds:
@@ -207,9 +239,20 @@ def _fmt(entry: dict, digits: int = 2) -> str:
 
 def markdown(result: dict) -> str:
     """The ablation tables: each kind across seeds, then the comparisons."""
+    dropped = result.get("dropped_episodes", [])
     lines = [
         "Each kind: mean over training seeds of the per-seed rate, Student-t 95 % CI over seeds.",
         "",
+    ]
+    if dropped:
+        lines += [
+            f"Left out for every agent: {len(dropped)} episodes begun with the ego crashed "
+            "(warm-ups that crashed it, before warmup_redraws): "
+            + ", ".join(f"density {c['density']} episode {c['episode']}" for c in dropped)
+            + ".",
+            "",
+        ]
+    lines += [
         "| env | density | agent | seeds | episodes/seed | collision rate | near misses [1/km] "
         "| mean speed [m/s] |",
         "|---|---|---|---|---|---|---|---|",
@@ -348,6 +391,11 @@ def main() -> None:
         "that agents of different sweeps pair episode by episode)",
     )
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/rl"))
+    parser.add_argument(
+        "--keep-warmup-crashes",
+        action="store_true",
+        help="keep the episodes some agent began crashed (dropped for every agent by default)",
+    )
     args = parser.parse_args()
     rows = []
     for folder in args.folders:
@@ -355,7 +403,7 @@ def main() -> None:
         if not path.is_file():
             parser.error(f"{path} does not exist: each folder must be a sweep's output")
         rows += read_episodes(path)
-    result = ablation(rows)
+    result = ablation(rows, drop_crashed_at_start=not args.keep_warmup_crashes)
     result["sweep"] = [str(folder) for folder in args.folders]
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "ablation.json").write_text(json.dumps(result, indent=2) + "\n")

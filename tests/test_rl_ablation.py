@@ -148,3 +148,19 @@ def test_main_names_a_folder_that_is_not_a_sweep(ablation, tmp_path, monkeypatch
     with pytest.raises(SystemExit):
         ablation.main()
     assert "nothing/episodes.csv does not exist" in capsys.readouterr().err
+
+
+def test_episodes_begun_crashed_are_left_out_for_every_agent(ablation) -> None:
+    rows = _rows({"dqn-graph-s0": [1, 0, 1], "dqn-pred-s0": [1, 0, 0]})
+    for row in rows:  # episode 0: both began crashed (a warm-up crash); episode 2 a later one
+        row["time_to_first_collision"] = {"0": "0.0", "1": "nan", "2": "7.5"}[row["episode"]]
+    result = ablation.ablation(rows)
+    assert result["dropped_episodes"] == [{"env": "e", "density": "2.5", "episode": 0}]
+    (cell,) = result["cells"]
+    graph = cell["kinds"]["dqn-graph"]["seeds"]["0"]
+    assert (graph["collided"], graph["n"]) == (0.5, 2)  # episodes 1 and 2 only
+    assert cell["kinds"]["dqn-pred"]["seeds"]["0"]["collided"] == 0.0
+    assert "Left out for every agent: 1 episodes" in ablation.markdown(result)
+    kept = ablation.ablation(rows, drop_crashed_at_start=False)
+    assert kept["dropped_episodes"] == []
+    assert kept["cells"][0]["kinds"]["dqn-pred"]["seeds"]["0"]["n"] == 3
