@@ -119,6 +119,10 @@ class TrainAgentConfig:
     """Skip highway-env's own (Kinematics) observation for the graph kinds, which never read it."""
     eval_seed: int = EVAL_SEED
     """Evaluation episode k resets with seed eval_seed + k: every evaluation replays them."""
+    warmup_redraws: int = 10
+    """The training env's ``warmup_redraws`` (:class:`envs.ScaleNetObservation`), where its id
+    has a warm-up: a scene whose warm-up crashed the ego is drawn anew. Runs recorded before
+    this field had none (0): their training episodes followed the crashed starts."""
 
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
@@ -134,6 +138,9 @@ class TrainAgentConfig:
                 raise ValueError(f"{name} must be True or False; got {getattr(self, name)!r}")
         if isinstance(self.eval_seed, bool) or not isinstance(self.eval_seed, int):
             raise ValueError(f"eval_seed must be an integer; got {self.eval_seed!r}")
+        redraws = self.warmup_redraws
+        if isinstance(redraws, bool) or not isinstance(redraws, int) or redraws < 0:
+            raise ValueError(f"warmup_redraws must be an integer >= 0; got {redraws!r}")
         if not _takes_density_ranges(self.env_id):
             raise ValueError(
                 f"env_id must be a registered {NAMESPACE}/ id that draws vehicles_count and "
@@ -192,6 +199,8 @@ class TrainAgentConfig:
             and "inner_observation" in _entry_parameters(self.env_id)
         ):
             kwargs["inner_observation"] = False
+        if "warmup_redraws" in _entry_parameters(self.env_id):
+            kwargs["warmup_redraws"] = self.warmup_redraws
         return kwargs
 
 
@@ -237,6 +246,7 @@ LEGACY_FIELDS: dict[str, Any] = {
     "batched_prediction": False,
     "skip_inner_observation": False,
     "eval_seed": EVAL_SEED,
+    "warmup_redraws": 0,
 }
 
 

@@ -20,9 +20,10 @@ collision rate against its mean speed per density, the trade-off each run settle
     python benchmarks/rl_ablation.py benchmarks/results/study/rl --out benchmarks/results/rl
 
 Episodes that began with the ego already crashed (a collision at 0.0 s, before any decision:
-warm-ups that crashed the ego in sweeps run before ``warmup_redraws``, alike for every agent)
-are left out for every agent (``dropped_episodes`` lists them; ``--keep-warmup-crashes`` keeps
-them), so that every agent is scored on the same episodes whichever sweep its rows came from.
+warm-ups that crashed the ego in sweeps run before ``warmup_redraws``, alike for every agent;
+the same env, density, episode and seed) are left out for every agent (``dropped_episodes``
+lists them; ``--keep-warmup-crashes`` keeps them), so that every agent is scored on the same
+episodes whichever sweep its rows came from.
 
 Several sweep folders may be given (the 5·10⁴-step agents' ``study-rl50k`` beside
 ``study-rl``): comparisons are made within each budget, and each kind against itself trained
@@ -168,14 +169,29 @@ def episode_paired(
     return {"n_episodes": n, "diff": mean, "ci_low": low, "ci_high": high}
 
 
-def crashed_at_start(rows: list[dict]) -> set[tuple[str, str, str]]:
-    """``(env, density, episode)`` of every episode some agent began crashed (0.0 s)."""
+def _number(value: object) -> float:
+    """A row's value as a float; NaN for an empty or missing one (a cut row's tail)."""
+    if value is None or value == "":
+        return math.nan
+    return float(value)  # type: ignore[arg-type]
+
+
+def _scene(row: dict) -> tuple[str, str, str, str]:
+    """What makes two rows the same traffic: env, density, episode and its reset seed."""
+    return row["env"], row["density"], row["episode"], str(row.get("seed", ""))
+
+
+def crashed_at_start(rows: list[dict]) -> set[tuple[str, str, str, str]]:
+    """:func:`_scene` of every episode some agent began already crashed (a collision at 0.0 s).
+
+    Rows without ``time_to_first_collision`` (sweeps older than it) are never counted.
+    """
     return {
-        (row["env"], row["density"], row["episode"])
+        _scene(row)
         for row in rows
         if row["status"] == "ok"
-        and float(row["collided"]) > 0
-        and float(row.get("time_to_first_collision", "nan")) == 0.0
+        and _number(row.get("collided")) > 0
+        and _number(row.get("time_to_first_collision")) == 0.0
     }
 
 
@@ -188,7 +204,7 @@ def ablation(rows: list[dict], drop_crashed_at_start: bool = True) -> dict:
             crashed (:func:`crashed_at_start`); ``result["dropped_episodes"]`` lists them.
     """
     dropped = crashed_at_start(rows) if drop_crashed_at_start else set()
-    rows = [r for r in rows if (r["env"], r["density"], r["episode"]) not in dropped]
+    rows = [r for r in rows if _scene(r) not in dropped]
     seeds = per_seed(rows)
     kinds = sorted({kind for kind, _, _ in seeds})
     cells = sorted({(env, density) for _, env, density in seeds}, key=lambda c: (c[0], float(c[1])))
@@ -196,8 +212,8 @@ def ablation(rows: list[dict], drop_crashed_at_start: bool = True) -> dict:
         "unit": "training seed",
         "metrics": list(METRICS),
         "dropped_episodes": [
-            {"env": e, "density": d, "episode": int(k)}
-            for e, d, k in sorted(dropped, key=lambda c: (c[0], float(c[1]), int(c[2])))
+            {"env": e, "density": d, "episode": int(k), "seed": seed}
+            for e, d, k, seed in sorted(dropped, key=lambda c: (c[0], float(c[1]), int(c[2])))
         ],
         "cells": [],
     }
@@ -246,9 +262,12 @@ def markdown(result: dict) -> str:
     ]
     if dropped:
         lines += [
-            f"Left out for every agent: {len(dropped)} episodes begun with the ego crashed "
-            "(warm-ups that crashed it, before warmup_redraws): "
-            + ", ".join(f"density {c['density']} episode {c['episode']}" for c in dropped)
+            f"Left out for every agent: {len(dropped)} episodes that some agent began with the "
+            "ego already crashed (a warm-up that crashed it: sweeps run before warmup_redraws, "
+            "or every redraw crashed too): "
+            + ", ".join(
+                f"{c['env']} density {c['density']} episode {c['episode']}" for c in dropped
+            )
             + ".",
             "",
         ]

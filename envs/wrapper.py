@@ -257,6 +257,7 @@ class ScaleNetObservation(gym.Wrapper):
         """
         config = self.env.unwrapped.config
         fit_simulation_frequency(config, user=config)  # refuses; never changes the config here
+        self._history_ms = 0.0
         obs, info = self.env.reset(seed=seed, options=options)
         redraws = 0
         while True:

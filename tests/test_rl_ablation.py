@@ -155,12 +155,20 @@ def test_episodes_begun_crashed_are_left_out_for_every_agent(ablation) -> None:
     for row in rows:  # episode 0: both began crashed (a warm-up crash); episode 2 a later one
         row["time_to_first_collision"] = {"0": "0.0", "1": "nan", "2": "7.5"}[row["episode"]]
     result = ablation.ablation(rows)
-    assert result["dropped_episodes"] == [{"env": "e", "density": "2.5", "episode": 0}]
+    assert result["dropped_episodes"] == [{"env": "e", "density": "2.5", "episode": 0, "seed": ""}]
     (cell,) = result["cells"]
     graph = cell["kinds"]["dqn-graph"]["seeds"]["0"]
     assert (graph["collided"], graph["n"]) == (0.5, 2)  # episodes 1 and 2 only
     assert cell["kinds"]["dqn-pred"]["seeds"]["0"]["collided"] == 0.0
     assert "Left out for every agent: 1 episodes" in ablation.markdown(result)
+    # a cut row (its tail None) or an empty time is not a crash at the start; it never raises
+    cut = {**rows[1], "collided": "1.0", "time_to_first_collision": None}
+    assert ablation.crashed_at_start([cut, {**cut, "time_to_first_collision": ""}]) == set()
+    # another sweep's episode 0 (another seed) is other traffic: not dropped with this one
+    other = [{**r, "seed": "7"} for r in rows if r["episode"] == "0"]
+    for r in other:
+        r["time_to_first_collision"] = "3.0"
+    assert len(ablation.ablation(rows + other)["dropped_episodes"]) == 1
     kept = ablation.ablation(rows, drop_crashed_at_start=False)
     assert kept["dropped_episodes"] == []
     assert kept["cells"][0]["kinds"]["dqn-pred"]["seeds"]["0"]["n"] == 3

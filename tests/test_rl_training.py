@@ -68,6 +68,17 @@ def test_the_default_run_trains_on_the_fast_interactive_family_with_batched_pred
         TrainAgentConfig(env_id="scalenet_sim/highway-v0")  # no density ranges to draw
 
 
+def test_training_envs_redraw_crashed_warm_ups_and_older_runs_did_not() -> None:
+    assert TrainAgentConfig().env_kwargs()["warmup_redraws"] == 10
+    assert TrainAgentConfig(warmup_redraws=0).env_kwargs()["warmup_redraws"] == 0
+    recorded = json.loads((SHIPPED_AGENTS / "dqn-graph" / "config.json").read_text())["config"]
+    assert "warmup_redraws" not in recorded  # trained before the redraw existed
+    assert TrainAgentConfig.from_dict(recorded).env_kwargs()["warmup_redraws"] == 0
+    for bad in (-1, 2.0, True):
+        with pytest.raises(ValueError, match="warmup_redraws must be an integer >= 0"):
+            TrainAgentConfig(warmup_redraws=bad)
+
+
 def test_the_highway_traffic_training_env_skips_the_inner_observation_too() -> None:
     config = TrainAgentConfig(obs="graph", env_id=TRAIN_ENV_ID, vehicles_count=(5, 6))
     kwargs = config.env_kwargs()

@@ -395,12 +395,14 @@ def _simulate(task: EpisodeTask, fields: dict[str, Any]) -> tuple[EpisodeTrace, 
     try:
         wrapper = _wrapper(env)
         base = env.unwrapped
+        agent.attach(env)
+        observation, info = env.reset(seed=task.seed)
+        # read after the reset: a random-density env draws them there (again on a redraw)
         fields["vehicles_count"] = base.config.get("vehicles_count", "")
         fields["vehicles_density"] = base.config.get("vehicles_density", "")
         fields["policy_frequency"] = base.config.get("policy_frequency", "")
-        agent.attach(env)
-        observation, info = env.reset(seed=task.seed)
         fields["traffic"] = str(info.get("traffic", "default"))
+        fields["warmup_redraws"] = info.get("warmup_redraws", "")
         agent.reset(seed=task.seed)
         recorder = _Recorder(wrapper)
         recorder.hook()
@@ -445,6 +447,7 @@ def _row_fields(task: EpisodeTask) -> dict[str, Any]:
         "config_hash": task.config_hash,
         "predictor": "",
         "traffic": "",
+        "warmup_redraws": "",
         "vehicles_count": "",
         "vehicles_density": "",
         "policy_frequency": "",

@@ -58,6 +58,7 @@ FIELD_COLUMNS = (
     "status",
     "predictor",
     "traffic",
+    "warmup_redraws",
     "vehicles_count",
     "vehicles_density",
     "policy_frequency",
@@ -72,7 +73,7 @@ FIELD_COLUMNS = (
 )
 STATUSES = ("ok", "failed")
 _TAIL_COLUMNS = ("wall_s", "error")
-_INT_COLUMNS = ("episode", "seed", "vehicles_count", "policy_frequency")
+_INT_COLUMNS = ("episode", "seed", "warmup_redraws", "vehicles_count", "policy_frequency")
 _FLOAT_COLUMNS = ("vehicles_density", "wall_s")
 #: Columns every row must fill, whatever its status.
 _REQUIRED = ("env", "agent", "episode", "seed", "status", "wall_s")
