@@ -326,9 +326,14 @@ def plot_curves(agent_dirs: dict[str, dict[int, Path]], out: Path) -> Path | Non
     curves = {kind: c for kind, c in curves.items() if c}
     if not curves:
         return None
-    figure, axes = plt.subplots(1, 2, figsize=(11, 4))
-    for i, (kind, seeds) in enumerate(sorted(curves.items())):
-        colour = f"C{i}"
+    # one row of panels per budget ("" the 2·10⁴-step kinds, "-50k" the longer ones)
+    long = BUDGET_SUFFIXES[1]
+    budgets = sorted({kind.endswith(long) for kind in curves})
+    figure, grid = plt.subplots(len(budgets), 2, figsize=(11, 4 * len(budgets)), squeeze=False)
+    base_kinds = sorted({kind.removesuffix(long) for kind in curves})
+    for kind, seeds in sorted(curves.items()):
+        colour = f"C{base_kinds.index(kind.removesuffix(long))}"
+        axes = grid[budgets.index(kind.endswith(long))]
         for metric, axis in zip(("mean_return", "collision_rate"), axes, strict=True):
             for curve in seeds.values():
                 axis.plot(curve["steps"], curve[metric], color=colour, alpha=0.3, lw=0.8)
@@ -336,9 +341,10 @@ def plot_curves(agent_dirs: dict[str, dict[int, Path]], out: Path) -> Path | Non
             mean = np.mean([c[metric][:length] for c in seeds.values()], axis=0)
             steps = next(iter(seeds.values()))["steps"][:length]
             axis.plot(steps, mean, color=colour, lw=2, label=f"{kind} ({len(seeds)} seeds)")
-    axes[0].set(xlabel="training steps", ylabel="evaluation return (5 seeded episodes)")
-    axes[1].set(xlabel="training steps", ylabel="evaluation collision rate")
-    axes[0].legend(fontsize=8)
+    for axes in grid:
+        axes[0].set(xlabel="training steps", ylabel="evaluation return (5 seeded episodes)")
+        axes[1].set(xlabel="training steps", ylabel="evaluation collision rate")
+        axes[0].legend(fontsize=8)
     figure.suptitle("Learning curves: each training seed (thin) and their mean")
     figure.tight_layout()
     path = out / "curves.png"

@@ -120,6 +120,12 @@ def test_curves_are_drawn_per_kind(ablation, tmp_path) -> None:
         runs.setdefault("dqn-graph", {})[seed] = d
     path = ablation.plot_curves(runs, tmp_path)
     assert path is not None and path.stat().st_size > 0
+    runs["dqn-graph-50k"] = {0: runs["dqn-graph"][0]}  # a second budget: a second row of panels
+    import matplotlib.image
+
+    one_row = matplotlib.image.imread(path).shape[0]
+    two_rows = matplotlib.image.imread(ablation.plot_curves(runs, tmp_path)).shape[0]
+    assert two_rows == 2 * one_row
     assert ablation.plot_curves({"dqn-pred": {0: tmp_path / "missing"}}, tmp_path) is None
 
 
