@@ -306,7 +306,59 @@ def markdown(result: dict) -> str:
                 f"{_fmt(c['near_misses_per_km']['episodes_paired'])} | "
                 f"{_fmt(c['mean_speed']['seeds'])} |"
             )
+    fit = result.get("reward_tradeoff", {})
+    if "per_collision" in fit:
+        free = fit["collision_free"]
+        lines += [
+            "",
+            f"What the training reward pays for (least squares over {fit['n_evaluations']} "
+            f"training-time evaluations from {fit['min_steps']} steps on, R² {fit['r2']:.2f}): "
+            f"return ≈ {fit['intercept']:.2f} {fit['per_collision']:+.2f}·collision rate "
+            f"{fit['per_m_s']:+.3f}·mean speed [m/s]; one collision per episode costs what "
+            f"{fit['speed_paying_one_collision']:.0f} m/s of mean speed earns. Collision-free "
+            f"evaluations ({free['n']}): mean return {free['mean_return']:.2f} at "
+            f"{free['mean_speed']:.1f} m/s.",
+        ]
     return "\n".join(lines) + "\n"
+
+
+def reward_tradeoff(agent_dirs: dict[str, dict[int, Path]], min_steps: int = 8_000) -> dict:
+    """What the training reward pays for: evaluation return against collision rate and speed.
+
+    A least-squares fit ``return ≈ a + b·collision_rate + c·mean_speed`` over every training-time
+    evaluation (``curve.csv`` rows from ``min_steps`` on, past the first, untrained ones) of the
+    given runs. ``b`` and ``c`` say how much return one collision per episode costs and one m/s
+    earns, so ``−b / c`` is the speed [m/s] that would pay for one collision per episode.
+    """
+    rows = [
+        row
+        for dirs in agent_dirs.values()
+        for d in dirs.values()
+        for row in read_curve(d)
+        if row["steps"] >= min_steps
+    ]
+    if len(rows) < 4:
+        return {"n_evaluations": len(rows)}
+    x = np.array([[1.0, r["collision_rate"], r["mean_speed"]] for r in rows])
+    y = np.array([r["mean_return"] for r in rows])
+    coef = np.linalg.lstsq(x, y, rcond=None)[0]
+    residual = y - x @ coef
+    spread = float(((y - y.mean()) ** 2).sum())
+    safe = x[:, 1] == 0
+    return {
+        "n_evaluations": len(rows),
+        "min_steps": min_steps,
+        "intercept": float(coef[0]),
+        "per_collision": float(coef[1]),
+        "per_m_s": float(coef[2]),
+        "speed_paying_one_collision": float(-coef[1] / coef[2]) if coef[2] > 0 else math.nan,
+        "r2": float(1 - (residual**2).sum() / spread) if spread > 0 else math.nan,
+        "collision_free": {
+            "n": int(safe.sum()),
+            "mean_return": float(y[safe].mean()) if safe.any() else math.nan,
+            "mean_speed": float(x[safe, 2].mean()) if safe.any() else math.nan,
+        },
+    }
 
 
 def plot_curves(agent_dirs: dict[str, dict[int, Path]], out: Path) -> Path | None:
@@ -430,11 +482,13 @@ def main() -> None:
         rows += read_episodes(path)
     result = ablation(rows, drop_crashed_at_start=not args.keep_warmup_crashes)
     result["sweep"] = [str(folder) for folder in args.folders]
+    kinds = {kind for cell in result["cells"] for kind in cell["kinds"]}
+    runs = shipped_runs(kinds=kinds)
+    result["reward_tradeoff"] = reward_tradeoff(runs)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "ablation.json").write_text(json.dumps(result, indent=2) + "\n")
     (args.out / "ablation.md").write_text(markdown(result))
-    kinds = {kind for cell in result["cells"] for kind in cell["kinds"]}
-    plot_curves(shipped_runs(kinds=kinds), args.out)
+    plot_curves(runs, args.out)
     plot_speed_risk(result, args.out)
     print(markdown(result))
 

@@ -178,3 +178,26 @@ def test_episodes_begun_crashed_are_left_out_for_every_agent(ablation) -> None:
     kept = ablation.ablation(rows, drop_crashed_at_start=False)
     assert kept["dropped_episodes"] == []
     assert kept["cells"][0]["kinds"]["dqn-pred"]["seeds"]["0"]["n"] == 3
+
+
+def test_the_reward_tradeoff_is_a_least_squares_fit_over_the_curves(ablation, tmp_path) -> None:
+    # return = 20 − 10·collision + 0.5·speed exactly, in two runs; rows before 8 000 steps ignored
+    runs = {}
+    points = [(8000, 0.0, 20.0), (10000, 0.4, 24.0), (12000, 0.2, 18.0), (14000, 1.0, 26.0)]
+    for seed in (0, 1):
+        d = tmp_path / f"dqn-graph-s{seed}"
+        d.mkdir()
+        lines = ["steps,mean_return,collision_rate,mean_speed,wall_s,eval_s", "2000,99,0,0,1,1"]
+        for steps, collision, speed in points:
+            speed += seed
+            lines.append(f"{steps},{20 - 10 * collision + 0.5 * speed},{collision},{speed},1,1")
+        (d / "curve.csv").write_text("\n".join(lines) + "\n")
+        runs.setdefault("dqn-graph", {})[seed] = d
+    fit = ablation.reward_tradeoff(runs)
+    assert fit["n_evaluations"] == 8 and fit["r2"] == pytest.approx(1.0)
+    assert (fit["intercept"], fit["per_collision"], fit["per_m_s"]) == pytest.approx((20, -10, 0.5))
+    assert fit["speed_paying_one_collision"] == pytest.approx(20.0)
+    assert fit["collision_free"] == {"n": 2, "mean_return": 30.25, "mean_speed": 20.5}
+    text = ablation.markdown({"cells": [], "reward_tradeoff": fit})
+    assert "one collision per episode costs what 20 m/s" in text
+    assert ablation.reward_tradeoff({}) == {"n_evaluations": 0}
