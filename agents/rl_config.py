@@ -285,6 +285,14 @@ RL_AGENTS.update(
         for name in ("dqn-kinematics", "dqn-graph", "dqn-pred", "dqn-pred-cv", "dqn-pred-oracle")
     }
 )
+#: The discount pilot: the 5·10⁴-step pair at γ 0.95 instead of highway-env's 0.8, a horizon of
+#: ≈ 20 decisions instead of ≈ 5 (``dqn-pred-50k-g95``, ``dqn-graph-50k-g95``).
+RL_AGENTS.update(
+    {
+        f"{name}-50k-g95": {**RL_AGENTS[f"{name}-50k"], "gamma": 0.95}
+        for name in ("dqn-graph", "dqn-pred")
+    }
+)
 
 #: The agents shipped with the package, one directory each (``agents/checkpoints/<name>``).
 SHIPPED_AGENTS = Path(__file__).resolve().parent / "checkpoints"

@@ -26,8 +26,9 @@ lists them; ``--keep-warmup-crashes`` keeps them), so that every agent is scored
 episodes whichever sweep its rows came from.
 
 Several sweep folders may be given (the 5·10⁴-step agents' ``study-rl50k`` beside
-``study-rl``): comparisons are made within each budget, and each kind against itself trained
-longer (``dqn-pred`` → ``dqn-pred-50k``).
+``study-rl``): comparisons are made within each variant (:data:`VARIANTS`: the budget, the
+discount), and each kind against itself one step on (``dqn-pred`` → ``dqn-pred-50k`` →
+``dqn-pred-50k-g95``).
 """
 
 from __future__ import annotations
@@ -57,29 +58,42 @@ COMPARISONS = (
     ("dqn-pred", "dqn-pred-oracle"),
     ("ppo-kinematics", "ppo-pred"),
 )
-#: The budgets' name suffixes (agents.rl_config.RL_AGENTS): "" the 2·10⁴-step agents, "-50k"
-#: the 5·10⁴-step ones. Every comparison is made within a budget; across budgets, each kind
-#: against itself trained longer.
-BUDGET_SUFFIXES = ("", "-50k")
+#: The variants' name suffixes (agents.rl_config.RL_AGENTS): "" the 2·10⁴-step agents, "-50k"
+#: the 5·10⁴-step ones, "-50k-g95" those at discount γ 0.95 instead of 0.8. Every comparison is
+#: made within a variant; across variants, each kind against itself changed one step
+#: (:data:`VARIANT_STEPS`).
+VARIANTS = ("", "-50k", "-50k-g95")
+#: (from, to): trained longer; then at a longer discount horizon.
+VARIANT_STEPS = (("", "-50k"), ("-50k", "-50k-g95"))
+
+
+def split_variant(kind: str) -> tuple[str, str]:
+    """``(base kind, variant suffix)``: ``dqn-pred-50k-g95`` → (``dqn-pred``, ``-50k-g95``)."""
+    for suffix in sorted(VARIANTS, key=len, reverse=True):
+        if suffix and kind.endswith(suffix):
+            return kind.removesuffix(suffix), suffix
+    return kind, ""
 
 
 def comparisons(kinds: set[str] | list[str]) -> list[tuple[str, str]]:
     """The ``(base, other)`` pairs among ``kinds``.
 
-    :data:`COMPARISONS` within each budget, then each kind against its longer-trained self.
+    :data:`COMPARISONS` within each variant, then each kind against itself one
+    :data:`VARIANT_STEPS` step on (trained longer; a longer discount horizon).
     """
     kinds = set(kinds)
     pairs = [
         (base + suffix, other + suffix)
-        for suffix in BUDGET_SUFFIXES
+        for suffix in VARIANTS
         for base, other in COMPARISONS
         if base + suffix in kinds and other + suffix in kinds
     ]
-    short, long = BUDGET_SUFFIXES
+    bases = sorted({split_variant(kind)[0] for kind in kinds})
     pairs += [
-        (kind + short, kind + long)
-        for kind in sorted(k for k in kinds if not k.endswith(long))
-        if kind + long in kinds
+        (kind + before, kind + after)
+        for before, after in VARIANT_STEPS
+        for kind in bases
+        if kind + before in kinds and kind + after in kinds
     ]
     return pairs
 
@@ -378,14 +392,14 @@ def plot_curves(agent_dirs: dict[str, dict[int, Path]], out: Path) -> Path | Non
     curves = {kind: c for kind, c in curves.items() if c}
     if not curves:
         return None
-    # one row of panels per budget ("" the 2·10⁴-step kinds, "-50k" the longer ones)
-    long = BUDGET_SUFFIXES[1]
-    budgets = sorted({kind.endswith(long) for kind in curves})
-    figure, grid = plt.subplots(len(budgets), 2, figsize=(11, 4 * len(budgets)), squeeze=False)
-    base_kinds = sorted({kind.removesuffix(long) for kind in curves})
+    # one row of panels per variant (VARIANTS: budget, discount), a kind in one colour in all
+    variants = [v for v in VARIANTS if any(split_variant(k)[1] == v for k in curves)]
+    figure, grid = plt.subplots(len(variants), 2, figsize=(11, 4 * len(variants)), squeeze=False)
+    base_kinds = sorted({split_variant(kind)[0] for kind in curves})
     for kind, seeds in sorted(curves.items()):
-        colour = f"C{base_kinds.index(kind.removesuffix(long))}"
-        axes = grid[budgets.index(kind.endswith(long))]
+        base, variant = split_variant(kind)
+        colour = f"C{base_kinds.index(base)}"
+        axes = grid[variants.index(variant)]
         for metric, axis in zip(("mean_return", "collision_rate"), axes, strict=True):
             for curve in seeds.values():
                 axis.plot(curve["steps"], curve[metric], color=colour, alpha=0.3, lw=0.8)

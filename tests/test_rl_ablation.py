@@ -139,6 +139,14 @@ def test_budgets_are_compared_within_and_each_kind_against_its_longer_run(ablati
     assert ("dqn-graph", "dqn-pred-50k") not in pairs
     assert not [p for p in pairs if "dqn-kinematics-50k" in p]
     assert ("dqn-kinematics", "dqn-graph") in pairs
+    # the discount pilot: within its variant, and each kind against its γ = 0.8 self
+    pairs = ablation.comparisons({"dqn-graph-50k", "dqn-pred-50k", "dqn-pred-50k-g95",
+                                  "dqn-graph-50k-g95", "dqn-pred"})  # fmt: skip
+    assert ("dqn-graph-50k-g95", "dqn-pred-50k-g95") in pairs
+    assert ("dqn-pred-50k", "dqn-pred-50k-g95") in pairs and ("dqn-pred", "dqn-pred-50k") in pairs
+    assert ("dqn-pred", "dqn-pred-50k-g95") not in pairs
+    assert ablation.split_variant("dqn-pred-cv-50k-g95") == ("dqn-pred-cv", "-50k-g95")
+    assert ablation.split_variant("dqn-pred-cv") == ("dqn-pred-cv", "")
     rows = _rows({"dqn-pred-s0": [1, 1], "dqn-pred-50k-s0": [0, 1], "dqn-graph-50k-s1": [0, 0]})
     (cell,) = ablation.ablation(rows)["cells"]
     assert set(cell["kinds"]) == {"dqn-pred", "dqn-pred-50k", "dqn-graph-50k"}
