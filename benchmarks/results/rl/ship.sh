@@ -22,6 +22,7 @@ case $checkpoint in
 esac
 for run in "$runs"/dqn-*-s[0-9]*/; do
   run=${run%/}
+  case $run in *.claim) continue ;; esac  # train.sh's locks
   [ -f "$run/config.json" ] || { echo "skip $run: not finished"; continue; }
   name=$(basename "$run")
   base=${name%-s*} seed=${name##*-s}
