@@ -3,7 +3,8 @@
 # one thread, taking the next run of the queue below; a run that stopped resumes from its own
 # checkpoint, a finished one is skipped. Usage: bash benchmarks/results/rl/train.sh [RUNS_DIR]
 # (default runs/rl). TIMESTEPS overrides the budget of every run (default 20000); QUEUE, a
-# comma-separated list of "<agent> <seed>" items, replaces the queue below (its order too).
+# comma-separated list of "<agent> <seed>" items, replaces the queue below (its order too);
+# EXTRA adds train-agent arguments to every run (EXTRA="--gamma 0.95": the discount pilot).
 set -u
 runs=${1:-runs/rl}
 steps=${TIMESTEPS:-20000}
@@ -38,7 +39,7 @@ lane() {
     echo "$(date -u +%FT%TZ) lane $1 start $name seed $seed $resume" >>"$runs/queue.log"
     # shellcheck disable=SC2086
     scalenet-sim train-agent --out "$out" --algo dqn ${args[$name]} --seed "$seed" \
-      --timesteps "$steps" --n-envs 1 --vec-env dummy --no-progress $resume \
+      --timesteps "$steps" --n-envs 1 --vec-env dummy --no-progress $resume ${EXTRA:-} \
       >>"$runs/$name-s$seed.log" 2>&1
     echo "$(date -u +%FT%TZ) lane $1 end $name seed $seed rc $?" >>"$runs/queue.log"
   done
