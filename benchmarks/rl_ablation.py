@@ -333,6 +333,24 @@ def markdown(result: dict) -> str:
             f"evaluations ({free['n']}): mean return {free['mean_return']:.2f} at "
             f"{free['mean_speed']:.1f} m/s.",
         ]
+    timing = result.get("collision_timing", {})
+    if timing.get("n_collisions"):
+        lines += [
+            "",
+            f"Evaluation collisions ({timing['n_collisions']}, after the first observation) "
+            f"come at {timing['median_time_to_first_collision_s']:.1f} s at the median; the "
+            f"{timing['n_collision_free']} collision-free episodes earn "
+            f"{timing['collision_free_return_per_decision']:.2f} of return per decision.",
+        ]
+    for kind, phases in result.get("curve_phases", {}).items():
+        lines.append(
+            f"- {kind}, training-time evaluations: "
+            + "; ".join(
+                f"{p['from_steps']}–{p['to_steps']} steps: collision rate "
+                f"{p['collision_rate']:.2f} at {p['mean_speed']:.1f} m/s ({p['n_evaluations']})"
+                for p in phases
+            )
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -373,6 +391,66 @@ def reward_tradeoff(agent_dirs: dict[str, dict[int, Path]], min_steps: int = 8_0
             "mean_speed": float(x[safe, 2].mean()) if safe.any() else math.nan,
         },
     }
+
+
+def collision_timing(rows: list[dict]) -> dict:
+    """When evaluation collisions come, and what a collision-free episode earns per decision.
+
+    Over the ``ok`` rows given (those :func:`ablation` keeps): the median
+    ``time_to_first_collision`` of the episodes that collided after the first observation, and
+    the collision-free episodes' ``episode_return`` per decision (``steps``) — together, what
+    a collision costs the episode's return.
+    """
+    ok = [row for row in rows if row["status"] == "ok"]
+    times = [
+        t
+        for row in ok
+        if _number(row.get("collided")) > 0
+        and (t := _number(row.get("time_to_first_collision"))) > 0
+    ]
+    free = [
+        row for row in ok if _number(row.get("collided")) == 0 and _number(row.get("steps")) > 0
+    ]
+    returns = sum(_number(row["episode_return"]) for row in free)
+    decisions = sum(_number(row["steps"]) for row in free)
+    return {
+        "n_collisions": len(times),
+        "median_time_to_first_collision_s": float(np.median(times)) if times else math.nan,
+        "n_collision_free": len(free),
+        "collision_free_return_per_decision": returns / decisions if decisions else math.nan,
+    }
+
+
+#: Training-step windows of :func:`curve_phases`: before and after ε reaches its floor at 70 %
+#: of a 5·10⁴-step run (35 000 steps).
+CURVE_WINDOWS = ((10_000, 28_000), (30_000, 50_000))
+
+
+def curve_phases(agent_dirs: dict[str, dict[int, Path]], windows=CURVE_WINDOWS) -> dict:
+    """Per kind, the mean evaluation collision rate and speed in each window of training steps.
+
+    Over every seed's ``curve.csv``; a window the kind's runs do not reach is left out.
+    """
+    result: dict = {}
+    for kind, dirs in sorted(agent_dirs.items()):
+        rows = [row for d in dirs.values() for row in read_curve(d)]
+        phases = []
+        for low, high in windows:
+            inside = [row for row in rows if low <= row["steps"] <= high]
+            if not inside or max(row["steps"] for row in rows) < high:
+                continue
+            phases.append(
+                {
+                    "from_steps": low,
+                    "to_steps": high,
+                    "n_evaluations": len(inside),
+                    "collision_rate": float(np.mean([r["collision_rate"] for r in inside])),
+                    "mean_speed": float(np.mean([r["mean_speed"] for r in inside])),
+                }
+            )
+        if phases:
+            result[kind] = phases
+    return result
 
 
 def plot_curves(agent_dirs: dict[str, dict[int, Path]], out: Path) -> Path | None:
@@ -495,10 +573,15 @@ def main() -> None:
             parser.error(f"{path} does not exist: each folder must be a sweep's output")
         rows += read_episodes(path)
     result = ablation(rows, drop_crashed_at_start=not args.keep_warmup_crashes)
+    dropped = {
+        (c["env"], c["density"], str(c["episode"]), c["seed"]) for c in result["dropped_episodes"]
+    }
+    result["collision_timing"] = collision_timing([r for r in rows if _scene(r) not in dropped])
     result["sweep"] = [str(folder) for folder in args.folders]
     kinds = {kind for cell in result["cells"] for kind in cell["kinds"]}
     runs = shipped_runs(kinds=kinds)
     result["reward_tradeoff"] = reward_tradeoff(runs)
+    result["curve_phases"] = curve_phases(runs)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "ablation.json").write_text(json.dumps(result, indent=2) + "\n")
     (args.out / "ablation.md").write_text(markdown(result))

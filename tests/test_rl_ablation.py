@@ -209,3 +209,34 @@ def test_the_reward_tradeoff_is_a_least_squares_fit_over_the_curves(ablation, tm
     text = ablation.markdown({"cells": [], "reward_tradeoff": fit})
     assert "one collision per episode costs what 20 m/s" in text
     assert ablation.reward_tradeoff({}) == {"n_evaluations": 0}
+
+
+def test_collision_timing_and_curve_phases(ablation, tmp_path) -> None:
+    rows = _rows({"dqn-graph-s0": [1, 1, 0, 0, 1]})
+    for row, t, ret in zip(rows, ["0.0", "12.0", "nan", "nan", "20.0"], ["1", "5", "24", "18", "9"],
+                           strict=True):  # fmt: skip
+        row.update(time_to_first_collision=t, episode_return=ret, steps="30")
+    timing = ablation.collision_timing(rows)
+    assert timing["n_collisions"] == 2 and timing["median_time_to_first_collision_s"] == 16.0
+    assert timing["n_collision_free"] == 2
+    assert timing["collision_free_return_per_decision"] == pytest.approx(42 / 60)
+    d = tmp_path / "dqn-graph-50k"
+    d.mkdir()
+    lines = ["steps,mean_return,collision_rate,mean_speed,wall_s,eval_s"]
+    lines += [f"{s},1,{0.2 if s < 30000 else 0.6},{20 if s < 30000 else 25},1,1"
+              for s in range(2000, 50001, 2000)]  # fmt: skip
+    (d / "curve.csv").write_text("\n".join(lines) + "\n")
+    short = tmp_path / "dqn-graph"
+    short.mkdir()
+    (short / "curve.csv").write_text(lines[0] + "\n" + "\n".join(lines[1:11]) + "\n")
+    phases = ablation.curve_phases({"dqn-graph-50k": {0: d}, "dqn-graph": {0: short}})
+    early, late = phases["dqn-graph-50k"]
+    assert (early["n_evaluations"], early["collision_rate"], early["mean_speed"]) == pytest.approx(
+        (10, 0.2, 20)
+    )
+    assert (late["n_evaluations"], late["collision_rate"], late["mean_speed"]) == pytest.approx(
+        (11, 0.6, 25)
+    )
+    assert "dqn-graph" not in phases  # its 2·10⁴ steps reach neither window's end
+    text = ablation.markdown({"cells": [], "collision_timing": timing, "curve_phases": phases})
+    assert "come at 16.0 s at the median" in text and "collision rate 0.60 at 25.0 m/s (11)" in text
