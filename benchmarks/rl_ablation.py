@@ -230,6 +230,8 @@ def ablation(rows: list[dict], drop_crashed_at_start: bool = True) -> dict:
             for e, d, k, seed in sorted(dropped, key=lambda c: (c[0], float(c[1]), int(c[2])))
         ],
         "cells": [],
+        # over the episodes kept, every agent's
+        "collision_timing": collision_timing(rows),
     }
     for env, density in cells:
         cell: dict = {"env": env, "density": density, "kinds": {}, "comparisons": []}
@@ -573,10 +575,6 @@ def main() -> None:
             parser.error(f"{path} does not exist: each folder must be a sweep's output")
         rows += read_episodes(path)
     result = ablation(rows, drop_crashed_at_start=not args.keep_warmup_crashes)
-    dropped = {
-        (c["env"], c["density"], str(c["episode"]), c["seed"]) for c in result["dropped_episodes"]
-    }
-    result["collision_timing"] = collision_timing([r for r in rows if _scene(r) not in dropped])
     result["sweep"] = [str(folder) for folder in args.folders]
     kinds = {kind for cell in result["cells"] for kind in cell["kinds"]}
     runs = shipped_runs(kinds=kinds)
