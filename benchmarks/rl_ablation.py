@@ -102,8 +102,25 @@ def _finite(values: list[float]) -> list[float]:
     return [v for v in values if math.isfinite(v)]
 
 
-def seed_ci(values: list[float]) -> dict:
-    """Mean of per-seed values and its Student-t 95 % CI over seeds (NaN interval below 2)."""
+#: The range of each bounded metric: a t-interval of a rate is clipped to it, that of a
+#: difference of rates to its span (with 2–3 seeds the raw half-width can exceed the range).
+BOUNDS = {"collided": (0.0, 1.0)}
+
+
+def _clip(entry: dict, low: float, high: float) -> dict:
+    for key, limit, pick in (("ci_low", low, max), ("ci_high", high, min)):
+        if math.isfinite(entry[key]):
+            entry[key] = float(pick(entry[key], limit))
+    return entry
+
+
+def seed_ci(values: list[float], bounds: tuple[float, float] | None = None) -> dict:
+    """Mean of per-seed values and its Student-t 95 % CI over seeds (NaN interval below 2).
+
+    ``bounds``: the metric's range, to which the interval is clipped.
+    """
+    if bounds is not None:
+        return _clip(seed_ci(values), *bounds)
     values = _finite(values)
     n = len(values)
     if n == 0:
@@ -122,8 +139,16 @@ def seed_ci(values: list[float]) -> dict:
     return {"n_seeds": n, "mean": mean, "sd": sd, "ci_low": mean - half, "ci_high": mean + half}
 
 
-def welch_ci(base: list[float], other: list[float]) -> dict:
-    """``mean(other) − mean(base)`` over seeds, with a Welch 95 % CI (NaN below 2 seeds each)."""
+def welch_ci(
+    base: list[float], other: list[float], bounds: tuple[float, float] | None = None
+) -> dict:
+    """``mean(other) − mean(base)`` over seeds, with a Welch 95 % CI (NaN below 2 seeds each).
+
+    ``bounds``: the metric's range; the interval is clipped to the differences it allows.
+    """
+    if bounds is not None:
+        low, high = bounds
+        return _clip(welch_ci(base, other), low - high, high - low)
     a, b = np.asarray(_finite(base)), np.asarray(_finite(other))
     if len(a) == 0 or len(b) == 0:
         return {"diff": math.nan, "ci_low": math.nan, "ci_high": math.nan, "df": math.nan}
@@ -241,7 +266,7 @@ def ablation(rows: list[dict], drop_crashed_at_start: bool = True) -> dict:
                 continue
             cell["kinds"][kind] = {
                 "seeds": {str(s): v for s, v in sorted(by_seed.items())},
-                **{m: seed_ci([v[m] for v in by_seed.values()]) for m in METRICS},
+                **{m: seed_ci([v[m] for v in by_seed.values()], BOUNDS.get(m)) for m in METRICS},
             }
         for base, other in comparisons(cell["kinds"]):
             entry: dict = {"base": base, "other": other}
@@ -250,9 +275,11 @@ def ablation(rows: list[dict], drop_crashed_at_start: bool = True) -> dict:
                 b = [v[metric] for v in seeds[(other, env, density)].values()]
                 ca, cb = cell["kinds"][base][metric], cell["kinds"][other][metric]
                 overlap = not (ca["ci_high"] < cb["ci_low"] or cb["ci_high"] < ca["ci_low"])
+                both = math.isfinite(ca["ci_low"]) and math.isfinite(cb["ci_low"])
                 entry[metric] = {
-                    "seeds": welch_ci(a, b),
-                    "seed_cis_overlap": bool(overlap) if math.isfinite(ca["ci_low"]) else None,
+                    "seeds": welch_ci(a, b, BOUNDS.get(metric)),
+                    # undefined where either kind has a single seed
+                    "seed_cis_overlap": bool(overlap) if both else None,
                     "episodes_paired": episode_paired(rows, base, other, env, density, metric),
                 }
             cell["comparisons"].append(entry)
@@ -273,7 +300,8 @@ def markdown(result: dict) -> str:
     """The ablation tables: each kind across seeds, then the comparisons."""
     dropped = result.get("dropped_episodes", [])
     lines = [
-        "Each kind: mean over training seeds of the per-seed rate, Student-t 95 % CI over seeds.",
+        "Each kind: mean over training seeds of the per-seed rate, Student-t 95 % CI over seeds "
+        "(a rate's clipped to [0, 1], a difference of rates' to [−1, 1]).",
         "",
     ]
     if dropped:

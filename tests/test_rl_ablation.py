@@ -60,7 +60,10 @@ def test_the_unit_is_the_training_seed(ablation) -> None:
     c = graph["collided"]
     assert c["n_seeds"] == 3 and c["mean"] == pytest.approx(0.5)
     half = sps.t.ppf(0.975, 2) * 0.25 / math.sqrt(3)
-    assert (c["ci_low"], c["ci_high"]) == pytest.approx((0.5 - half, 0.5 + half))
+    # the t-interval, clipped to the rate's range
+    assert (c["ci_low"], c["ci_high"]) == pytest.approx(
+        (max(0.0, 0.5 - half), min(1.0, 0.5 + half))
+    )
     assert cell["comparisons"] == []  # no second kind to compare with
 
 
@@ -106,6 +109,40 @@ def test_one_seed_gives_no_interval_and_no_overlap_verdict(ablation) -> None:
     assert comparison["collided"]["seeds"]["diff"] == pytest.approx(-0.5)
     assert math.isnan(comparison["collided"]["seeds"]["ci_low"])
     assert "| – |" in ablation.markdown(ablation.ablation(rows))
+
+
+def test_rate_intervals_are_clipped_to_the_rates_range(ablation) -> None:
+    # two seeds far apart: the raw t half-width (12.7 · 0.5 / √2) spans far beyond [0, 1]
+    rows = _rows(
+        {
+            "dqn-graph-s0": [1, 1],
+            "dqn-graph-s1": [0, 0],
+            "dqn-pred-s0": [0, 0],
+            "dqn-pred-s1": [0, 1],
+            "dqn-pred-s2": [1, 1],
+        }
+    )
+    (cell,) = ablation.ablation(rows)["cells"]
+    graph = cell["kinds"]["dqn-graph"]["collided"]
+    assert (graph["ci_low"], graph["ci_high"]) == (0.0, 1.0)
+    assert graph["mean"] == pytest.approx(0.5)
+    (comparison,) = cell["comparisons"]
+    seeds = comparison["collided"]["seeds"]
+    assert seeds["ci_low"] == -1.0 and seeds["ci_high"] == 1.0
+    assert seeds["diff"] == pytest.approx(0.0)
+    # unbounded metrics keep their raw interval
+    near = cell["kinds"]["dqn-graph"]["near_misses_per_km"]  # per seed 2.0 and 0.0
+    assert near["ci_low"] == pytest.approx(1.0 - sps.t.ppf(0.975, 1) * math.sqrt(2) / math.sqrt(2))
+    assert ablation.seed_ci([0.2, 0.4], (0.0, 1.0))["ci_low"] == 0.0
+    raw = ablation.seed_ci([0.2, 0.4])
+    assert raw["ci_low"] < 0  # unclipped, the interval goes below 0
+
+
+def test_overlap_is_undefined_when_either_kind_has_one_seed(ablation) -> None:
+    rows = _rows({"dqn-graph-s0": [1, 0], "dqn-graph-s1": [1, 1], "dqn-pred-s0": [0, 0]})
+    (cell,) = ablation.ablation(rows)["cells"]
+    (comparison,) = cell["comparisons"]
+    assert comparison["collided"]["seed_cis_overlap"] is None
 
 
 def test_curves_are_drawn_per_kind(ablation, tmp_path) -> None:
