@@ -284,7 +284,57 @@ def ablation(rows: list[dict], drop_crashed_at_start: bool = True) -> dict:
                 }
             cell["comparisons"].append(entry)
         result["cells"].append(cell)
+    result["speed_adjusted"] = speed_adjusted(result)
     return result
+
+
+def speed_adjusted(result: dict) -> list[dict]:
+    """Collision rate at equal speed: each seed's residual from one line fitted per cell.
+
+    Per (env, density), least squares of the per-seed collision rate on the per-seed mean
+    speed over every training seed of every kind (all variants pooled), then each kind's mean
+    residual with its t-CI over seeds, and each comparison's difference of mean residuals
+    (Welch). A negative residual collides less than the pooled runs at the same speed; the
+    line is descriptive (speed is itself an outcome of training), not a causal adjustment.
+    """
+    out = []
+    for cell in result["cells"]:
+        points = [
+            (kind, float(v["mean_speed"]), float(v["collided"]))
+            for kind, k in cell["kinds"].items()
+            for v in k["seeds"].values()
+            if math.isfinite(v["mean_speed"]) and math.isfinite(v["collided"])
+        ]
+        speed = np.array([p[1] for p in points])
+        rate = np.array([p[2] for p in points])
+        if len(points) < 3 or np.ptp(speed) == 0:
+            continue  # no line to fit
+        slope, intercept = np.polyfit(speed, rate, 1)
+        fitted = intercept + slope * speed
+        ss_tot = float(((rate - rate.mean()) ** 2).sum())
+        residuals: dict = defaultdict(list)
+        for (kind, _, _), r in zip(points, rate - fitted, strict=True):
+            residuals[kind].append(float(r))
+        out.append(
+            {
+                "env": cell["env"],
+                "density": cell["density"],
+                "n_seeds": len(points),
+                "intercept": float(intercept),
+                "per_m_s": float(slope),
+                "r2": 1 - float(((rate - fitted) ** 2).sum()) / ss_tot if ss_tot else math.nan,
+                "kinds": {kind: seed_ci(r) for kind, r in sorted(residuals.items())},
+                "comparisons": [
+                    {
+                        "base": c["base"],
+                        "other": c["other"],
+                        **welch_ci(residuals[c["base"]], residuals[c["other"]]),
+                    }
+                    for c in cell["comparisons"]
+                ],
+            }
+        )
+    return out
 
 
 def _fmt(entry: dict, digits: int = 2) -> str:
@@ -350,6 +400,20 @@ def markdown(result: dict) -> str:
                 f"{_fmt(c['near_misses_per_km']['episodes_paired'])} | "
                 f"{_fmt(c['mean_speed']['seeds'])} |"
             )
+    for adjusted in result.get("speed_adjusted", []):
+        lines += [
+            "",
+            f"Collision rate at equal speed, {adjusted['env']} density {adjusted['density']}: "
+            f"one line over all {adjusted['n_seeds']} training seeds, rate ≈ "
+            f"{adjusted['intercept']:.3f} {adjusted['per_m_s']:+.4f}·speed [m/s] "
+            f"(R² {adjusted['r2']:.2f}); residuals (below the line: safer than the runs at its "
+            "speed), each kind's mean with its t-CI over seeds, then other − base (Welch).",
+            "",
+            "| kind or comparison | residual collision rate |",
+            "|---|---|",
+        ]
+        lines += [f"| {kind} | {_fmt(k, 3)} |" for kind, k in adjusted["kinds"].items()]
+        lines += [f"| {c['other']} − {c['base']} | {_fmt(c, 3)} |" for c in adjusted["comparisons"]]
     fit = result.get("reward_tradeoff", {})
     if "per_collision" in fit:
         free = fit["collision_free"]

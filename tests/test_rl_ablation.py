@@ -277,3 +277,33 @@ def test_collision_timing_and_curve_phases(ablation, tmp_path) -> None:
     assert "dqn-graph" not in phases  # its 2·10⁴ steps reach neither window's end
     text = ablation.markdown({"cells": [], "collision_timing": timing, "curve_phases": phases})
     assert "come at 16.0 s at the median" in text and "collision rate 0.60 at 25.0 m/s (11)" in text
+
+
+def test_speed_adjusted_residuals_separate_safer_from_slower(ablation) -> None:
+    # graph and pred seeds lie on rate = 0.05·(speed − 16) + offset: pred's offset is −0.25
+    # at every seed, so pred is safer at equal speed although it drives at the same speeds
+    rows = []
+    for kind, offset in (("dqn-graph", 0.25), ("dqn-pred", 0.0)):
+        for seed, speed in enumerate((16.0, 20.0, 24.0)):
+            rate = 0.05 * (speed - 16.0) + offset
+            # 20 episodes, rate·20 of them collided (exactly); speeds speed − 9.5 … speed + 9.5
+            collided = round(rate * 20)
+            assert collided == pytest.approx(rate * 20)
+            name = kind if seed == 0 else f"{kind}-s{seed}"
+            rows += _rows({name: [1] * collided + [0] * (20 - collided)}, speed=speed - 9.5)
+    result = ablation.ablation(rows)
+    (adjusted,) = result["speed_adjusted"]
+    assert adjusted["n_seeds"] == 6
+    assert adjusted["per_m_s"] == pytest.approx(0.05)
+    graph, pred = adjusted["kinds"]["dqn-graph"], adjusted["kinds"]["dqn-pred"]
+    assert graph["mean"] == pytest.approx(0.125) and pred["mean"] == pytest.approx(-0.125)
+    (comparison,) = adjusted["comparisons"]
+    assert (comparison["base"], comparison["other"]) == ("dqn-graph", "dqn-pred")
+    assert comparison["diff"] == pytest.approx(-0.25)
+    assert "Collision rate at equal speed" in ablation.markdown(result)
+    # too few seeds, or no spread of speed, for a line: no entry
+    assert (
+        ablation.ablation(_rows({"dqn-graph-s0": [1], "dqn-pred-s0": [0]}))["speed_adjusted"] == []
+    )
+    same_speed = _rows({"dqn-graph-s0": [1], "dqn-graph-s1": [0], "dqn-pred-s0": [0]})
+    assert ablation.ablation(same_speed)["speed_adjusted"] == []
