@@ -154,6 +154,30 @@ class _WithoutPredictions(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
+class CollisionPenalty(gym.Wrapper):
+    """Training reward shaping: ``-penalty`` added to the reward of the step that crashes the ego.
+
+    highway-env ends the episode on a crash, so the step is the episode's last and the penalty
+    is paid once. Only the training envs wear it (``TrainAgentConfig.collision_penalty``); SB3's
+    Monitor, inside it, logs highway-env's own reward, as do the evaluations.
+    """
+
+    def __init__(self, env: gym.Env, penalty: float) -> None:
+        if isinstance(penalty, bool) or not isinstance(penalty, (int, float)):
+            raise TypeError(f"penalty must be a number; got {penalty!r}")
+        if not np.isfinite(penalty) or penalty < 0:
+            raise ValueError(f"penalty must be a finite number >= 0; got {penalty!r}")
+        super().__init__(env)
+        self.penalty = float(penalty)
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict]:
+        """Step; the reward less ``penalty`` if the ego crashed on this step."""
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        if info.get("crashed", False):
+            reward = float(reward) - self.penalty
+        return obs, reward, terminated, truncated, info
+
+
 def _make_env(
     env_id: str,
     kwargs: dict[str, Any],
@@ -163,6 +187,7 @@ def _make_env(
     prediction: str = "per-env",
     worker: bool = False,
     monitor: bool = True,
+    collision_penalty: float = 0.0,
 ) -> gym.Env:
     """A training env (top-level, so ``SubprocVecEnv`` can pickle it under spawn).
 
@@ -176,6 +201,7 @@ def _make_env(
             ``per-env`` or ``none`` (see :attr:`TrainAgentConfig.prediction`).
         worker: made in a subprocess: torch on one thread (it shares the cores with the others).
         monitor: wrap in SB3's Monitor.
+        collision_penalty: > 0: wrapped (outside the Monitor) in :class:`CollisionPenalty`.
     """
     import scalenet_sim  # noqa: F401  (registers the ids in a spawned worker)
 
@@ -192,6 +218,8 @@ def _make_env(
         from stable_baselines3.common.monitor import Monitor
 
         env = Monitor(env, monitor_file, override_existing=not append)
+    if collision_penalty > 0:
+        env = CollisionPenalty(env, collision_penalty)
     env.reset(seed=seed)
     env.action_space.seed(seed)
     return env
@@ -590,6 +618,7 @@ def training_envs(
             append,
             prediction,
             subproc,
+            collision_penalty=config.collision_penalty,
         )
         for i in range(config.n_envs)
     ]

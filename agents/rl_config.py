@@ -29,6 +29,7 @@ import copy
 import dataclasses
 import inspect
 import json
+import math
 from pathlib import Path
 from typing import Any, Literal, get_args
 
@@ -108,6 +109,10 @@ class TrainAgentConfig:
     """Learning rate of the algorithm's optimiser."""
     gamma: float = 0.8
     """Discount factor."""
+    collision_penalty: float = 0.0
+    """Extra reward ``-collision_penalty`` on the step that crashes the ego, in the training envs
+    only (:class:`agents.rl.CollisionPenalty`): the learning-curve evaluations, their returns and
+    the study score highway-env's own reward. 0: highway-env's reward unchanged."""
     device: str = "cpu"
     """Torch device of the policy: ``cpu`` or ``cuda``."""
     env_id: str = DEFAULT_ENV_ID
@@ -138,6 +143,12 @@ class TrainAgentConfig:
                 raise ValueError(f"{name} must be True or False; got {getattr(self, name)!r}")
         if isinstance(self.eval_seed, bool) or not isinstance(self.eval_seed, int):
             raise ValueError(f"eval_seed must be an integer; got {self.eval_seed!r}")
+        penalty = self.collision_penalty
+        if isinstance(penalty, bool) or not isinstance(penalty, (int, float)):
+            raise ValueError(f"collision_penalty must be a number >= 0; got {penalty!r}")
+        if not math.isfinite(penalty) or penalty < 0:
+            raise ValueError(f"collision_penalty must be a finite number >= 0; got {penalty!r}")
+        self.collision_penalty = float(penalty)
         redraws = self.warmup_redraws
         if isinstance(redraws, bool) or not isinstance(redraws, int) or redraws < 0:
             raise ValueError(f"warmup_redraws must be an integer >= 0; got {redraws!r}")
@@ -247,6 +258,7 @@ LEGACY_FIELDS: dict[str, Any] = {
     "skip_inner_observation": False,
     "eval_seed": EVAL_SEED,
     "warmup_redraws": 0,
+    "collision_penalty": 0.0,
 }
 
 
@@ -291,6 +303,19 @@ RL_AGENTS.update(
     {
         f"{name}-50k-g95": {**RL_AGENTS[f"{name}-50k"], "gamma": 0.95}
         for name in ("dqn-graph", "dqn-pred")
+    }
+)
+#: The collision-cost lever: a crash costs the learner about what it costs the evaluation. Over
+#: 334 training-time evaluations one collision per episode cost 15.3 of highway-env's return (the
+#: ablation's ``reward_tradeoff``: the decisions an early end forfeits), but at γ 0.8 ending the
+#: episode forfeits at most γ/(1 − γ) · 0.76 ≈ 3 of *discounted* reward (0.76: a collision-free
+#: decision's mean reward). An extra −12 on the crash step brings the discounted cost of a crash to
+#: ≈ 15 (``dqn-pred-50k-c12``, ``dqn-graph-50k-c12``, ``dqn-kinematics-50k-c12``).
+COLLISION_PENALTY = 12.0
+RL_AGENTS.update(
+    {
+        f"{name}-50k-c12": {**RL_AGENTS[f"{name}-50k"], "collision_penalty": COLLISION_PENALTY}
+        for name in ("dqn-kinematics", "dqn-graph", "dqn-pred")
     }
 )
 

@@ -59,12 +59,13 @@ COMPARISONS = (
     ("ppo-kinematics", "ppo-pred"),
 )
 #: The variants' name suffixes (agents.rl_config.RL_AGENTS): "" the 2·10⁴-step agents, "-50k"
-#: the 5·10⁴-step ones, "-50k-g95" those at discount γ 0.95 instead of 0.8. Every comparison is
-#: made within a variant; across variants, each kind against itself changed one step
+#: the 5·10⁴-step ones, "-50k-g95" those at discount γ 0.95 instead of 0.8, "-50k-c12" those
+#: trained with an extra −12 on the crash step (agents.rl_config.COLLISION_PENALTY). Every
+#: comparison is made within a variant; across variants, each kind against itself changed one step
 #: (:data:`VARIANT_STEPS`).
-VARIANTS = ("", "-50k", "-50k-g95")
-#: (from, to): trained longer; then at a longer discount horizon.
-VARIANT_STEPS = (("", "-50k"), ("-50k", "-50k-g95"))
+VARIANTS = ("", "-50k", "-50k-g95", "-50k-c12")
+#: (from, to): trained longer; then at a longer discount horizon, or with a collision cost.
+VARIANT_STEPS = (("", "-50k"), ("-50k", "-50k-g95"), ("-50k", "-50k-c12"))
 
 
 def split_variant(kind: str) -> tuple[str, str]:

@@ -4,7 +4,8 @@
 # checkpoint, a finished one is skipped. Usage: bash benchmarks/results/rl/train.sh [RUNS_DIR]
 # (default runs/rl). TIMESTEPS overrides the budget of every run (default 20000); QUEUE, a
 # comma-separated list of "<agent> <seed>" items, replaces the queue below (its order too);
-# EXTRA adds train-agent arguments to every run (EXTRA="--gamma 0.95": the discount pilot).
+# EXTRA adds train-agent arguments to every run (EXTRA="--gamma 0.95": the discount pilot;
+# EXTRA="--collision-penalty 12": the collision-cost runs, shipped with SUFFIX=-50k-c12).
 set -u
 runs=${1:-runs/rl}
 steps=${TIMESTEPS:-20000}
