@@ -27,8 +27,8 @@ episodes whichever sweep its rows came from.
 
 Several sweep folders may be given (the 5·10⁴-step agents' ``study-rl50k`` beside
 ``study-rl``): comparisons are made within each variant (:data:`VARIANTS`: the budget, the
-discount), and each kind against itself one step on (``dqn-pred`` → ``dqn-pred-50k`` →
-``dqn-pred-50k-g95``).
+discount, the collision cost), and each kind against itself one step on (``dqn-pred`` →
+``dqn-pred-50k`` → ``dqn-pred-50k-g95`` or ``dqn-pred-50k-c12``).
 """
 
 from __future__ import annotations
@@ -66,6 +66,13 @@ COMPARISONS = (
 VARIANTS = ("", "-50k", "-50k-g95", "-50k-c12")
 #: (from, to): trained longer; then at a longer discount horizon, or with a collision cost.
 VARIANT_STEPS = (("", "-50k"), ("-50k", "-50k-g95"), ("-50k", "-50k-c12"))
+#: (base, other) across variants and kinds at once, where the question needs it: the goal's
+#: "beats dqn-kinematics" for the agents trained with the collision cost, against the kinematics
+#: agent of the plain 5·10⁴-step recipe (no kinematics agent was trained with the cost).
+CROSS_VARIANT = (
+    ("dqn-kinematics-50k", "dqn-pred-50k-c12"),
+    ("dqn-kinematics-50k", "dqn-graph-50k-c12"),
+)
 
 
 def split_variant(kind: str) -> tuple[str, str]:
@@ -80,7 +87,8 @@ def comparisons(kinds: set[str] | list[str]) -> list[tuple[str, str]]:
     """The ``(base, other)`` pairs among ``kinds``.
 
     :data:`COMPARISONS` within each variant, then each kind against itself one
-    :data:`VARIANT_STEPS` step on (trained longer; a longer discount horizon).
+    :data:`VARIANT_STEPS` step on (trained longer; a longer discount horizon; the collision
+    cost), then the :data:`CROSS_VARIANT` pairs whose kind of the same variant is missing.
     """
     kinds = set(kinds)
     pairs = [
@@ -95,6 +103,13 @@ def comparisons(kinds: set[str] | list[str]) -> list[tuple[str, str]]:
         for before, after in VARIANT_STEPS
         for kind in bases
         if kind + before in kinds and kind + after in kinds
+    ]
+    pairs += [
+        (base, other)
+        for base, other in CROSS_VARIANT
+        if base in kinds
+        and other in kinds
+        and split_variant(base)[0] + split_variant(other)[1] not in kinds
     ]
     return pairs
 
@@ -565,7 +580,8 @@ def plot_curves(agent_dirs: dict[str, dict[int, Path]], out: Path) -> Path | Non
     curves = {kind: c for kind, c in curves.items() if c}
     if not curves:
         return None
-    # one row of panels per variant (VARIANTS: budget, discount), a kind in one colour in all
+    # one row of panels per variant (VARIANTS: budget, discount, collision cost), a kind in one
+    # colour in all
     variants = [v for v in VARIANTS if any(split_variant(k)[1] == v for k in curves)]
     figure, grid = plt.subplots(len(variants), 2, figsize=(11, 4 * len(variants)), squeeze=False)
     base_kinds = sorted({split_variant(kind)[0] for kind in curves})

@@ -183,6 +183,19 @@ def test_budgets_are_compared_within_and_each_kind_against_its_longer_run(ablati
     assert ("dqn-pred-50k", "dqn-pred-50k-g95") in pairs and ("dqn-pred", "dqn-pred-50k") in pairs
     assert ("dqn-pred", "dqn-pred-50k-g95") not in pairs
     assert ablation.split_variant("dqn-pred-cv-50k-g95") == ("dqn-pred-cv", "-50k-g95")
+    # the collision cost: within its variant, each kind against its plain self, and against the
+    # plain kinematics agent only while no kinematics agent of the variant exists
+    kinds = {"dqn-kinematics-50k", "dqn-graph-50k", "dqn-pred-50k", "dqn-graph-50k-c12",
+             "dqn-pred-50k-c12"}  # fmt: skip
+    pairs = ablation.comparisons(kinds)
+    assert ("dqn-graph-50k-c12", "dqn-pred-50k-c12") in pairs
+    assert ("dqn-pred-50k", "dqn-pred-50k-c12") in pairs
+    assert ("dqn-kinematics-50k", "dqn-pred-50k-c12") in pairs
+    assert ("dqn-kinematics-50k", "dqn-graph-50k-c12") in pairs
+    pairs = ablation.comparisons(kinds | {"dqn-kinematics-50k-c12"})
+    assert ("dqn-kinematics-50k-c12", "dqn-pred-50k-c12") in pairs
+    assert ("dqn-kinematics-50k", "dqn-pred-50k-c12") not in pairs
+    assert ablation.split_variant("dqn-pred-50k-c12") == ("dqn-pred", "-50k-c12")
     assert ablation.split_variant("dqn-pred-cv") == ("dqn-pred-cv", "")
     rows = _rows({"dqn-pred-s0": [1, 1], "dqn-pred-50k-s0": [0, 1], "dqn-graph-50k-s1": [0, 0]})
     (cell,) = ablation.ablation(rows)["cells"]
