@@ -69,7 +69,9 @@ def test_only_the_training_envs_wear_the_penalty() -> None:
     finally:
         venv.close()
         eval_env.close()
-    plain, plain_eval = training_envs(TrainAgentConfig(obs="graph", n_envs=1, **TINY), "dummy")
+    plain, plain_eval = training_envs(
+        TrainAgentConfig(obs="graph", n_envs=1, **TINY), vec_env="dummy"
+    )
     assert not isinstance(plain.envs[0], CollisionPenalty)
     plain.close()
     plain_eval.close()
