@@ -42,9 +42,9 @@ from safetensors.torch import save
 
 from agents.rl_config import (
     TrainAgentConfig,
-    algo_class,
     describe_policy_kwargs,
     hyperparameters,
+    model_class,
     policy_kwargs,
 )
 from scalenet_sim.checkpoint import (
@@ -234,7 +234,7 @@ def _build_model(
     if config.algo == "dqn":
         arguments["buffer_size"] = 1  # the replay buffer is not part of an agent that only acts
     with torch.random.fork_rng(devices=[]):
-        return algo_class(config.algo)(
+        return model_class(config)(
             policy="MultiInputPolicy",
             env=_SpacesEnv(observation_space, action_space),
             policy_kwargs=policy_kwargs(config.obs),
@@ -261,7 +261,7 @@ def save_agent(
     """
     directory = Path(directory)
     config = TrainAgentConfig.from_dict(recipe["config"])
-    if not isinstance(model, algo_class(config.algo)):
+    if not isinstance(model, model_class(config)):
         raise TypeError(f"recipe says algo {config.algo!r}; got a {type(model).__name__} model")
     config_path, weights_path = directory / CONFIG_FILE, directory / POLICY_FILE
     if not overwrite and weights_path.exists():

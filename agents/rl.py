@@ -84,9 +84,10 @@ from agents.rl_config import (
     OBS_KINDS,
     SHIPPED_AGENTS,
     TrainAgentConfig,
-    algo_class,
     algorithm_arguments,
     hyperparameters,
+    learning_rate_argument,
+    model_class,
     policy_kwargs,
 )
 from agents.rl_config import TRAIN_ENV_ID as TRAIN_ENV_ID
@@ -97,6 +98,7 @@ __all__ = [
     "OBS_KINDS",
     "POLICY_FILE",
     "SHIPPED_AGENTS",
+    "SNAPSHOTS_DIR",
     "AgentFileError",
     "GraphPredictionExtractor",
     "KinematicsExtractor",
@@ -107,6 +109,7 @@ __all__ = [
     "resume_key_path",
     "save_agent",
     "save_checkpoint",
+    "snapshot_dir",
     "space_from_json",
     "space_to_json",
     "train_agent",
@@ -121,6 +124,8 @@ __all__ = [
 #: Columns of ``curve.csv``: one row per evaluation.
 CURVE_COLUMNS = ("steps", "mean_return", "collision_rate", "mean_speed", "wall_s", "eval_s")
 CURVE_FILE = "curve.csv"
+#: The folder of a run's per-evaluation models (``train_agent(..., snapshots=True)``).
+SNAPSHOTS_DIR = "snapshots"
 
 
 class _WithoutPredictions(gym.Wrapper):
@@ -226,7 +231,7 @@ def _make_env(
 
 
 def _make_model(config: TrainAgentConfig, env: Any, tensorboard: str | None) -> Any:
-    return algo_class(config.algo)(
+    return model_class(config)(
         policy="MultiInputPolicy",
         env=env,
         policy_kwargs=policy_kwargs(config.obs),
@@ -234,7 +239,7 @@ def _make_model(config: TrainAgentConfig, env: Any, tensorboard: str | None) -> 
         device=config.device,
         tensorboard_log=tensorboard,
         verbose=0,
-        **hyperparameters(config),
+        **{**hyperparameters(config), "learning_rate": learning_rate_argument(config)},
     )
 
 
@@ -380,10 +385,22 @@ def _legacy_best(out: Path, steps: int) -> dict[str, Any] | None:
             "mean_reward": float(means[i])}  # fmt: skip
 
 
+def snapshot_dir(out: str | os.PathLike, steps: int) -> Path:
+    """Where a run that keeps snapshots keeps the model of its evaluation at ``steps``."""
+    return Path(out) / SNAPSHOTS_DIR / f"{int(steps):06d}"
+
+
 def _evaluation_callback(
-    config: TrainAgentConfig, evaluations: _Evaluations, out: Path, wall: Any
+    config: TrainAgentConfig,
+    evaluations: _Evaluations,
+    out: Path,
+    wall: Any,
+    snapshots: bool = False,
 ) -> Any:
-    """Every ``eval_freq`` steps: evaluate, keep a new best in ``out/best/``, checkpoint."""
+    """Every ``eval_freq`` steps: evaluate, keep a new best in ``out/best/``, checkpoint.
+
+    ``snapshots``: also keep each evaluated model as an agent in ``out/snapshots/<steps>/``.
+    """
     from stable_baselines3.common.callbacks import BaseCallback
 
     class _Evaluate(BaseCallback):
@@ -399,6 +416,11 @@ def _evaluation_callback(
             if evaluations(self.model):
                 recipe = _recipe(config, self.model, wall(), evaluations, checkpoint="best")
                 save_agent(self.model, out / "best", recipe, overwrite=True)
+            if snapshots:
+                recipe = _recipe(config, self.model, wall(), evaluations, checkpoint="snapshot")
+                save_agent(
+                    self.model, snapshot_dir(out, self.model.num_timesteps), recipe, overwrite=True
+                )
             # the checkpoint after the curve row: a resumed run drops rows past its checkpoint
             save_checkpoint(self.model, out / CHECKPOINT_FILE)
             (out / "wall_s.txt").write_text(f"{wall():.1f}")
@@ -469,6 +491,7 @@ def train_agent(
     progress: bool = True,
     vec_env: str = "subproc",
     resume: bool = False,
+    snapshots: bool = False,
 ) -> Path:
     """Train one agent; writes the agent (``policy.safetensors`` + ``config.json``), logs, curve.
 
@@ -490,6 +513,9 @@ def train_agent(
         vec_env: ``subproc`` (one process per env when ``n_envs`` > 1) or ``dummy`` (all in
             this process).
         resume: continue the run in ``out`` from its checkpoint.
+        snapshots: keep the model of every evaluation as an agent in ``out/snapshots/<steps>/``
+            (:func:`snapshot_dir`; ~0.8 MB each for the graph kinds), for model selection on
+            validation episodes (``benchmarks/rl_validate.py``).
 
     Returns:
         The agent directory, loadable with :class:`SB3Agent`.
@@ -524,7 +550,7 @@ def train_agent(
             if remaining:
                 model.learn(
                     remaining,
-                    callback=_evaluation_callback(config, evaluations, out, wall),
+                    callback=_evaluation_callback(config, evaluations, out, wall, snapshots),
                     progress_bar=progress,
                     reset_num_timesteps=trusted is None,
                 )
@@ -638,7 +664,7 @@ def _resumed_model(
     config: TrainAgentConfig, trusted: dict[str, bytes], env: Any, out: Path
 ) -> tuple[Any, float]:
     """``(the model of the verified checkpoint, the wall time [s] its run had taken)``."""
-    model = algo_class(config.algo).load(
+    model = model_class(config).load(
         io.BytesIO(trusted[CHECKPOINT_FILE]),
         env=env,
         device=config.device,
@@ -674,7 +700,7 @@ def finalize_agent(out: str | os.PathLike) -> Path:
         raise FileNotFoundError(f"{checkpoint} does not exist: nothing to finalize")
     config = TrainAgentConfig.from_dict(json.loads((out / "train_config.json").read_text()))
     trusted = verify_checkpoint(out)
-    model = algo_class(config.algo).load(io.BytesIO(trusted[CHECKPOINT_FILE]), device="cpu")
+    model = model_class(config).load(io.BytesIO(trusted[CHECKPOINT_FILE]), device="cpu")
     wall_file = out / "wall_s.txt"
     wall_s = float(wall_file.read_text()) if wall_file.exists() else _monitor_wall(out)
     recipe = _recipe(config, model, wall_s, checkpoint="final", stopped_early=True)

@@ -46,10 +46,13 @@ __all__ = [
     "SHIPPED_AGENTS",
     "TRAIN_ENV_ID",
     "TrainAgentConfig",
+    "LinearRate",
     "algo_class",
     "algorithm_arguments",
     "describe_policy_kwargs",
     "hyperparameters",
+    "learning_rate_argument",
+    "model_class",
     "policy_kwargs",
     "rl_agent_config",
     "shipped_agent_names",
@@ -113,6 +116,19 @@ class TrainAgentConfig:
     """Extra reward ``-collision_penalty`` on the step that crashes the ego, in the training envs
     only (:class:`agents.rl.CollisionPenalty`): the learning-curve evaluations, their returns and
     the study score highway-env's own reward. 0: highway-env's reward unchanged."""
+    learning_rate_final: float | None = None
+    """The learning rate at the end of the run, reached linearly from ``learning_rate``
+    (:class:`LinearRate`); None: constant."""
+    double_q: bool = False
+    """DQN only: Double DQN's TD target (van Hasselt, Guez & Silver 2016; :class:`agents.dqn.
+    DoubleDQN`): the online network picks the next action, the target network values it. Off:
+    SB3's DQN, whose target takes the target network's max and so overestimates."""
+    target_update_interval: int | None = None
+    """DQN only: steps between updates of the target network; None: :data:`ALGO_SETTINGS`'
+    (highway-env's 50)."""
+    tau: float = 1.0
+    """DQN only: the target update's coefficient, target ← τ·online + (1 − τ)·target at each
+    update (1: a copy; below 1 with ``target_update_interval`` 1: Polyak averaging)."""
     device: str = "cpu"
     """Torch device of the policy: ``cpu`` or ``cuda``."""
     env_id: str = DEFAULT_ENV_ID
@@ -149,6 +165,7 @@ class TrainAgentConfig:
         if not math.isfinite(penalty) or penalty < 0:
             raise ValueError(f"collision_penalty must be a finite number >= 0; got {penalty!r}")
         self.collision_penalty = float(penalty)
+        self._check_learner()
         redraws = self.warmup_redraws
         if isinstance(redraws, bool) or not isinstance(redraws, int) or redraws < 0:
             raise ValueError(f"warmup_redraws must be an integer >= 0; got {redraws!r}")
@@ -160,6 +177,41 @@ class TrainAgentConfig:
             )
         self.vehicles_count = tuple(int(v) for v in self.vehicles_count)
         self.vehicles_density = tuple(float(v) for v in self.vehicles_density)
+
+    def _check_learner(self) -> None:
+        """Refuse learner settings that are out of range or that the algorithm does not have."""
+        final = self.learning_rate_final
+        if final is not None:
+            if isinstance(final, bool) or not isinstance(final, int | float):
+                raise ValueError(f"learning_rate_final must be a number > 0 or None; got {final!r}")
+            if not math.isfinite(final) or final <= 0:
+                raise ValueError(f"learning_rate_final must be a finite number > 0; got {final!r}")
+            self.learning_rate_final = float(final)
+        if not isinstance(self.double_q, bool):
+            raise ValueError(f"double_q must be True or False; got {self.double_q!r}")
+        interval = self.target_update_interval
+        if interval is not None and (
+            isinstance(interval, bool) or not isinstance(interval, int) or interval < 1
+        ):
+            raise ValueError(
+                f"target_update_interval must be a positive integer or None; got {interval!r}"
+            )
+        tau = self.tau
+        if isinstance(tau, bool) or not isinstance(tau, int | float) or not 0 < tau <= 1:
+            raise ValueError(f"tau must be a number in (0, 1]; got {tau!r}")
+        self.tau = float(tau)
+        if self.algo != "dqn":
+            given = [
+                name
+                for name, default in (("double_q", False), ("target_update_interval", None),
+                                      ("tau", 1.0))
+                if getattr(self, name) != default
+            ]  # fmt: skip
+            if given:
+                raise ValueError(
+                    f"{', '.join(given)}: DQN settings, but algo is {self.algo!r} (use algo 'dqn' "
+                    "or leave them at their defaults)"
+                )
 
     @classmethod
     def from_dict(cls, recorded: dict[str, Any]) -> TrainAgentConfig:
@@ -259,6 +311,10 @@ LEGACY_FIELDS: dict[str, Any] = {
     "eval_seed": EVAL_SEED,
     "warmup_redraws": 0,
     "collision_penalty": 0.0,
+    "learning_rate_final": None,
+    "double_q": False,
+    "target_update_interval": None,
+    "tau": 1.0,
 }
 
 
@@ -315,6 +371,27 @@ COLLISION_PENALTY = 12.0
 RL_AGENTS.update(
     {
         f"{name}-50k-c12": {**RL_AGENTS[f"{name}-50k"], "collision_penalty": COLLISION_PENALTY}
+        for name in ("dqn-kinematics", "dqn-graph", "dqn-pred")
+    }
+)
+
+#: The stabilised learner (``dqn-*-50k-st``): the ``-50k`` recipe (5·10⁴ steps, γ 0.8, no
+#: collision cost) with the three changes that target a Q-learner's late drift towards
+#: overvalued risky actions — the graph agents' curves drift to speed and collisions once ε
+#: floors, with or without a collision cost, while the kinematics agent's do not: Double DQN's
+#: target (against the max's overestimation), a Polyak-averaged target network (τ 0.005 at every
+#: step, a time constant of 200 updates, instead of a copy every 50), and a learning rate
+#: decaying linearly 5·10⁻⁴ → 5·10⁻⁵ (late updates small). Shipped as the snapshot chosen on
+#: validation episodes (``benchmarks/rl_validate.py``), a rule fixed before their evaluation.
+STABLE_LEARNER: dict[str, Any] = {
+    "double_q": True,
+    "target_update_interval": 1,
+    "tau": 0.005,
+    "learning_rate_final": 5e-5,
+}
+RL_AGENTS.update(
+    {
+        f"{name}-50k-st": {**RL_AGENTS[f"{name}-50k"], **STABLE_LEARNER}
         for name in ("dqn-kinematics", "dqn-graph", "dqn-pred")
     }
 )
@@ -411,19 +488,63 @@ ALGO_SETTINGS: dict[str, dict[str, int | float]] = {
 
 
 def hyperparameters(config: TrainAgentConfig) -> dict[str, int | float]:
-    """Every algorithm argument ``agents.rl._make_model`` passes, besides the policy and the I/O."""
-    return {
-        "learning_rate": config.learning_rate,
-        "gamma": config.gamma,
-        **ALGO_SETTINGS[config.algo],
-    }
+    """Every algorithm argument ``agents.rl._make_model`` passes, besides the policy and the I/O.
+
+    ``learning_rate`` is the initial rate (:func:`learning_rate_argument` gives what the
+    algorithm gets); ``tau`` appears where it is not SB3's 1.0, so the recipes of runs before it
+    existed keep their recorded set.
+    """
+    settings = dict(ALGO_SETTINGS[config.algo])
+    if config.target_update_interval is not None:
+        settings["target_update_interval"] = config.target_update_interval
+    if config.tau != 1.0:
+        settings["tau"] = config.tau
+    return {"learning_rate": config.learning_rate, "gamma": config.gamma, **settings}
 
 
-def algo_class(algo: str) -> type:
-    """The Stable-Baselines3 class of ``algo`` (imported on use: SB3 is heavy)."""
+class LinearRate:
+    """A learning rate going linearly from ``start`` to ``end`` over the run (SB3 schedule).
+
+    SB3 calls it with the progress remaining, 1 at the start of training and 0 at its end (of
+    the whole run: a resumed run continues the same line).
+    """
+
+    def __init__(self, start: float, end: float) -> None:
+        self.start, self.end = float(start), float(end)
+
+    def __call__(self, progress_remaining: float) -> float:
+        return self.end + (self.start - self.end) * float(progress_remaining)
+
+    def __repr__(self) -> str:
+        return f"LinearRate({self.start}, {self.end})"
+
+
+def learning_rate_argument(config: TrainAgentConfig) -> float | LinearRate:
+    """The ``learning_rate`` the algorithm gets: the number, or the run's :class:`LinearRate`."""
+    if config.learning_rate_final is None:
+        return config.learning_rate
+    return LinearRate(config.learning_rate, config.learning_rate_final)
+
+
+def algo_class(algo: str, double_q: bool = False) -> type:
+    """The Stable-Baselines3 class of ``algo`` (imported on use: SB3 is heavy).
+
+    ``double_q``: :class:`agents.dqn.DoubleDQN` (a DQN) instead of SB3's DQN.
+    """
     from stable_baselines3 import DQN, PPO
 
+    if double_q:
+        if algo != "dqn":
+            raise ValueError(f"double_q is a DQN setting; got algo {algo!r}")
+        from agents.dqn import DoubleDQN
+
+        return DoubleDQN
     return {"ppo": PPO, "dqn": DQN}[algo]
+
+
+def model_class(config: TrainAgentConfig) -> type:
+    """The class that trains (and resumes) ``config``'s run."""
+    return algo_class(config.algo, config.double_q)
 
 
 def describe_policy_kwargs(obs: str) -> dict[str, Any]:
@@ -468,7 +589,7 @@ def algorithm_arguments(config: TrainAgentConfig, **given: Any) -> dict[str, Any
     a default that are not passed (``observation_space``, ``lr_schedule``: built by SB3) are left
     out.
     """
-    cls = algo_class(config.algo)
+    cls = model_class(config)
     passed = {
         "policy": "MultiInputPolicy",
         "policy_kwargs": policy_kwargs(config.obs),
@@ -476,6 +597,7 @@ def algorithm_arguments(config: TrainAgentConfig, **given: Any) -> dict[str, Any
         "device": config.device,
         "verbose": 0,
         **hyperparameters(config),
+        "learning_rate": learning_rate_argument(config),
         **given,
     }
     algorithm = {**_signature_defaults(cls.__init__), **passed}

@@ -91,7 +91,12 @@ def _train_agent(args: argparse.Namespace) -> int:
 
     config = TrainAgentConfig(**dataclass_kwargs(TrainAgentConfig, args))
     path = train_agent(
-        config, args.out, progress=not args.no_progress, vec_env=args.vec_env, resume=args.resume
+        config,
+        args.out,
+        progress=not args.no_progress,
+        vec_env=args.vec_env,
+        resume=args.resume,
+        snapshots=args.snapshots,
     )
     print(f"trained {config.algo} on {config.obs}: {path}{_run_summary(path)}")
     return 0
@@ -336,6 +341,12 @@ def _add_train_agent(commands: argparse._SubParsersAction) -> None:
     ta.add_argument("--vec-env", default="subproc", choices=["subproc", "dummy"])
     ta.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.zip")
     ta.add_argument("--no-progress", action="store_true", help="no progress bar")
+    ta.add_argument(
+        "--snapshots",
+        action="store_true",
+        help="keep every evaluation's model as an agent in OUT/snapshots/<steps>/ (for model "
+        "selection on validation episodes: benchmarks/rl_validate.py)",
+    )
     ta.set_defaults(handler=_train_agent)
 
 
