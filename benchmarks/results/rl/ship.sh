@@ -10,7 +10,9 @@
 # CHECKPOINT=final ships each run's final model instead of its best evaluation (the 5·10⁴-step
 # agents: chosen before their evaluation, so that no selection on 5 noisy episodes, which at
 # 2·10⁴ steps favoured speed bought with risk, enters the comparison).
-# Usage: [SUFFIX=-50k] [CHECKPOINT=best|final] bash benchmarks/results/rl/ship.sh [RUNS_DIR]
+# CHECKPOINT=validated ships each run's validated/ snapshot (benchmarks/rl_validate.py: chosen on
+# validation episodes of another sweep seed than the study's, by a rule fixed before the study).
+# Usage: [SUFFIX=-50k] [CHECKPOINT=best|final|validated] bash benchmarks/results/rl/ship.sh [RUNS]
 set -eu
 runs=${1:-runs/rl}
 suffix=${SUFFIX:-}
@@ -18,12 +20,14 @@ checkpoint=${CHECKPOINT:-best}
 case $checkpoint in
   best) from=best ;;
   final) from=. ;;
-  *) echo "CHECKPOINT must be best or final; got '$checkpoint'" >&2; exit 2 ;;
+  validated) from=validated ;;
+  *) echo "CHECKPOINT must be best, final or validated; got '$checkpoint'" >&2; exit 2 ;;
 esac
 for run in "$runs"/dqn-*-s[0-9]*/; do
   run=${run%/}
   case $run in *.claim) continue ;; esac  # train.sh's locks
   [ -f "$run/config.json" ] || { echo "skip $run: not finished"; continue; }
+  [ -f "$run/$from/config.json" ] || { echo "skip $run: no $from/ (validate it first)"; continue; }
   name=$(basename "$run")
   base=${name%-s*} seed=${name##*-s}
   dst=agents/checkpoints/$base$suffix-s$seed
