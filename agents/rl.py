@@ -222,7 +222,12 @@ def _make_env(
     if monitor:
         from stable_baselines3.common.monitor import Monitor
 
-        env = Monitor(env, monitor_file, override_existing=not append)
+        env = Monitor(
+            env,
+            monitor_file,
+            override_existing=not append,
+            info_keywords=_monitor_keywords(monitor_file, append),
+        )
     if collision_penalty > 0:
         env = CollisionPenalty(env, collision_penalty)
     env.reset(seed=seed)
@@ -716,13 +721,38 @@ def finalize_agent(out: str | os.PathLike) -> Path:
     return out
 
 
+#: What the Monitor logs of each training episode besides its return, length and time: whether
+#: it ended with the ego crashed (highway-env's ``info["crashed"]`` on the last step).
+MONITOR_KEYWORDS = ("crashed",)
+
+
+def _monitor_keywords(monitor_file: str | None, append: bool) -> tuple[str, ...]:
+    """:data:`MONITOR_KEYWORDS`, except when appending to a log written without them."""
+    if not append or monitor_file is None:
+        return MONITOR_KEYWORDS
+    path = Path(monitor_file)
+    if not path.name.endswith("monitor.csv"):
+        path = path.with_name(path.name + ".monitor.csv")
+    if not path.exists():
+        return MONITOR_KEYWORDS
+    lines = path.read_text().splitlines()
+    header = lines[1].split(",") if len(lines) > 1 else []
+    return MONITOR_KEYWORDS if set(MONITOR_KEYWORDS) <= set(header) else ()
+
+
+def _monitor_rows(path: Path) -> list[dict[str, str]]:
+    """A Monitor log's rows by column (a JSON comment line, then a CSV header)."""
+    lines = path.read_text().splitlines()[1:]
+    return list(csv.DictReader(lines)) if lines else []
+
+
 def _monitor_wall(out: Path) -> float | None:
     """Seconds from the start of training to the last finished episode (Monitor's ``t``)."""
     times = []
     for path in (out / "monitor").glob("*.monitor.csv"):
-        lines = path.read_text().splitlines()[2:]
-        if lines:
-            times.append(float(lines[-1].split(",")[2]))
+        rows = _monitor_rows(path)
+        if rows:
+            times.append(float(rows[-1]["t"]))
     return max(times) if times else None
 
 
@@ -744,27 +774,30 @@ def training_curve(out: str | os.PathLike) -> dict[str, np.ndarray]:
     """Episode returns against timesteps from the Monitor logs, and the evaluations.
 
     Returns:
-        ``train_steps``, ``train_return`` (the training episodes), ``eval_steps``,
+        ``train_steps``, ``train_return`` (the training episodes; ``train_crashed``, 1 where
+        the episode ended with the ego crashed, where every Monitor log records it), ``eval_steps``,
         ``eval_return`` and, from ``curve.csv``, ``eval_collision_rate``, ``eval_speed``,
         ``eval_wall_s`` (the evaluations; a run started before ``curve.csv`` gives SB3
         EvalCallback's ``eval/evaluations.npz``).
     """
     out = Path(out)
-    steps, returns = [], []
+    steps, returns, crashed = [], [], []
     for path in sorted((out / "monitor").glob("*.monitor.csv")):
-        lines = path.read_text().splitlines()[2:]  # a JSON comment, then the header
         elapsed = 0
-        for line in lines:
-            reward, length, _ = line.split(",")
-            elapsed += int(length)
+        for row in _monitor_rows(path):
+            elapsed += int(row["l"])
             steps.append(elapsed)
-            returns.append(float(reward))
+            returns.append(float(row["r"]))
+            flag = row.get("crashed")
+            crashed.append(float(flag == "True") if flag in ("True", "False") else np.nan)
     curve: dict[str, np.ndarray] = {}
     if steps:
         order = np.argsort(steps, kind="stable")
         n_envs = max(len(list((out / "monitor").glob("*.monitor.csv"))), 1)
         curve["train_steps"] = np.asarray(steps)[order] * n_envs
         curve["train_return"] = np.asarray(returns)[order]
+        if not np.isnan(crashed).any():
+            curve["train_crashed"] = np.asarray(crashed)[order]
     rows = read_curve(out)
     evaluations = out / "eval" / "evaluations.npz"
     if rows:

@@ -244,3 +244,34 @@ def test_a_different_validated_choice_is_not_overwritten_silently(tmp_path: Path
         validate.copy_validated(tmp_path, 18_000)
     validate.copy_validated(tmp_path, 18_000, replace=True)
     assert (target / "policy.safetensors").read_bytes() == b"18000"
+
+
+def test_the_monitor_logs_whether_each_training_episode_crashed(tmp_path: Path) -> None:
+    from agents.rl import training_curve, training_envs
+
+    config = TrainAgentConfig(algo="dqn", obs="kinematics", n_envs=1, **TINY)
+    venv, eval_env = training_envs(config, tmp_path, vec_env="dummy")
+    eval_env.close()
+    crashes = []
+    try:
+        venv.reset()
+        while len(crashes) < 3:
+            _, _, dones, infos = venv.step(np.array([3]))  # FASTER, always
+            if dones[0]:
+                crashes.append(bool(infos[0]["crashed"]))
+    finally:
+        venv.close()
+    log = tmp_path / "monitor" / "env0.monitor.csv"
+    assert log.read_text().splitlines()[1] == "r,l,t,crashed"
+    curve = training_curve(tmp_path)
+    assert list(curve["train_crashed"]) == [float(c) for c in crashes]
+    # a log written before the column: read without it, and a resumed run appends in its format
+    lines = log.read_text().splitlines()
+    old = [lines[0], "r,l,t"] + [line.rsplit(",", 1)[0] for line in lines[2:]]
+    log.write_text("\n".join(old) + "\n")
+    assert "train_crashed" not in training_curve(tmp_path)
+    assert len(training_curve(tmp_path)["train_return"]) == 3
+    venv, eval_env = training_envs(config, tmp_path, vec_env="dummy", append=True)
+    venv.close()
+    eval_env.close()
+    assert log.read_text().splitlines()[1] == "r,l,t"
