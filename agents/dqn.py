@@ -32,7 +32,8 @@ def double_q_target(
     Args:
         online_next: the online network's Q-values of the next observations ``[B, A]``.
         target_next: the target network's ``[B, A]``.
-        rewards, dones: ``[B, 1]`` (dones: 1 where the episode terminated at this transition).
+        rewards: ``[B, 1]``.
+        dones: ``[B, 1]``, 1 where the episode terminated at this transition.
         discounts: γ (or γⁿ per sample ``[B, 1]`` for n-step replay).
     """
     chosen = online_next.argmax(dim=1, keepdim=True)

@@ -45,8 +45,8 @@ __all__ = [
     "RL_AGENTS",
     "SHIPPED_AGENTS",
     "TRAIN_ENV_ID",
-    "TrainAgentConfig",
     "LinearRate",
+    "TrainAgentConfig",
     "algo_class",
     "algorithm_arguments",
     "describe_policy_kwargs",
@@ -380,9 +380,13 @@ RL_AGENTS.update(
 #: overvalued risky actions — the graph agents' curves drift to speed and collisions once ε
 #: floors, with or without a collision cost, while the kinematics agent's do not: Double DQN's
 #: target (against the max's overestimation), a Polyak-averaged target network (τ 0.005 at every
-#: step, a time constant of 200 updates, instead of a copy every 50), and a learning rate
-#: decaying linearly 5·10⁻⁴ → 5·10⁻⁵ (late updates small). Shipped as the snapshot chosen on
-#: validation episodes (``benchmarks/rl_validate.py``), a rule fixed before their evaluation.
+#: env step, a time constant of 200 gradient updates, instead of a copy every 50 updates; the
+#: ablation's runs have n_envs 1 and one gradient step per env step — SB3 floors the interval at
+#: ``target_update_interval // n_envs``, so with n envs it is every n transitions), and a learning
+#: rate decaying linearly 5·10⁻⁴ → 5·10⁻⁵ (late updates small). ``-50k-st`` ships each run's
+#: final model, as ``-50k`` did (the learner is the one change); ``-50k-stv`` the same runs'
+#: snapshot chosen on validation episodes (``benchmarks/rl_validate.py``, a rule fixed before
+#: the study: the selection is the one change).
 STABLE_LEARNER: dict[str, Any] = {
     "double_q": True,
     "target_update_interval": 1,
@@ -391,7 +395,8 @@ STABLE_LEARNER: dict[str, Any] = {
 }
 RL_AGENTS.update(
     {
-        f"{name}-50k-st": {**RL_AGENTS[f"{name}-50k"], **STABLE_LEARNER}
+        f"{name}-50k-{variant}": {**RL_AGENTS[f"{name}-50k"], **STABLE_LEARNER}
+        for variant in ("st", "stv")
         for name in ("dqn-kinematics", "dqn-graph", "dqn-pred")
     }
 )
@@ -506,13 +511,15 @@ class LinearRate:
     """A learning rate going linearly from ``start`` to ``end`` over the run (SB3 schedule).
 
     SB3 calls it with the progress remaining, 1 at the start of training and 0 at its end (of
-    the whole run: a resumed run continues the same line).
+    the whole run: a run resumed to the same ``total_timesteps`` continues the same line; one
+    resumed to more steps recomputes the progress, so its rate steps back up, as ε does).
     """
 
     def __init__(self, start: float, end: float) -> None:
         self.start, self.end = float(start), float(end)
 
     def __call__(self, progress_remaining: float) -> float:
+        """The rate at ``progress_remaining`` (1 → ``start``, 0 → ``end``)."""
         return self.end + (self.start - self.end) * float(progress_remaining)
 
     def __repr__(self) -> str:

@@ -62,12 +62,19 @@ COMPARISONS = (
 #: the 5·10⁴-step ones, "-50k-g95" those at discount γ 0.95 instead of 0.8, "-50k-c12" those
 #: trained with an extra −12 on the crash step (agents.rl_config.COLLISION_PENALTY), "-50k-st"
 #: those of the stabilised learner (agents.rl_config.STABLE_LEARNER: Double DQN, a Polyak target,
-#: a decaying learning rate; the validated snapshot). Every comparison is made within a variant;
-#: across variants, each kind against itself changed one step (:data:`VARIANT_STEPS`).
-VARIANTS = ("", "-50k", "-50k-g95", "-50k-c12", "-50k-st")
+#: a decaying learning rate; the final model), "-50k-stv" the same runs' snapshot chosen on
+#: validation episodes. Every comparison is made within a variant; across variants, each kind
+#: against itself changed one step (:data:`VARIANT_STEPS`).
+VARIANTS = ("", "-50k", "-50k-g95", "-50k-c12", "-50k-st", "-50k-stv")
 #: (from, to): trained longer; then at a longer discount horizon, with a collision cost, or with
-#: the stabilised learner.
-VARIANT_STEPS = (("", "-50k"), ("-50k", "-50k-g95"), ("-50k", "-50k-c12"), ("-50k", "-50k-st"))
+#: the stabilised learner; then its validated snapshot instead of its final model.
+VARIANT_STEPS = (
+    ("", "-50k"),
+    ("-50k", "-50k-g95"),
+    ("-50k", "-50k-c12"),
+    ("-50k", "-50k-st"),
+    ("-50k-st", "-50k-stv"),
+)
 #: (base, other) across variants and kinds at once, where the question needs it: the goal's
 #: "beats dqn-kinematics" for the agents of a variant without a kinematics agent of its own,
 #: against the kinematics agent of the plain 5·10⁴-step recipe (used only while that variant has
@@ -77,6 +84,8 @@ CROSS_VARIANT = (
     ("dqn-kinematics-50k", "dqn-graph-50k-c12"),
     ("dqn-kinematics-50k", "dqn-pred-50k-st"),
     ("dqn-kinematics-50k", "dqn-graph-50k-st"),
+    ("dqn-kinematics-50k", "dqn-pred-50k-stv"),
+    ("dqn-kinematics-50k", "dqn-graph-50k-stv"),
 )
 
 

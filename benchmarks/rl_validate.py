@@ -19,8 +19,8 @@ snapshot's agent files into ``<run>/validated/`` (``ship.sh`` with ``CHECKPOINT=
 ships them). Re-running resumes the sweep; nothing in ``validated/`` is replaced by a
 different choice without ``--replace``.
 
-    python benchmarks/rl_validate.py runs/rl50k-st/dqn-pred-s0 runs/rl50k-st/dqn-graph-s0 \\
-        --workers 2 --out benchmarks/results/rl/validation-50k-st
+    python benchmarks/rl_validate.py runs/rl50k-st/dqn-pred-s0 runs/rl50k-st/dqn-graph-s0
+        --workers 2 --out benchmarks/results/rl/validation-50k-st   (one command line)
 """
 
 from __future__ import annotations
@@ -86,17 +86,36 @@ def sweep_config(
 
 
 def summarise(rows: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
-    """Per agent spec: episodes, mean return, collision rate, near misses per km, mean speed."""
+    """Per agent spec: episodes, mean return, collision rate, near misses per km, mean speed.
+
+    Only the episodes that every agent of ``rows`` completed count (a failed episode — a worker
+    that died, a timeout — leaves that episode out for all, so every snapshot is ranked on the
+    same episodes); ``failed`` says how many of the agent's own failed.
+    """
     by_agent: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    failed: dict[str, int] = defaultdict(int)
+    completed: dict[tuple, set[str]] = defaultdict(set)
     for row in rows:
+        episode = (row.get("env"), row.get("density"), row.get("episode"))
         if row.get("status") == "ok":
+            completed[episode].add(row["agent"])
+        else:
+            failed[row["agent"]] += 1
+    agents = {row["agent"] for row in rows}
+    shared = {episode for episode, done in completed.items() if done == agents}
+    for row in rows:
+        episode = (row.get("env"), row.get("density"), row.get("episode"))
+        if row.get("status") == "ok" and episode in shared:
             by_agent[row["agent"]].append(row)
     return {
         agent: {
             "episodes": len(group),
+            "failed": failed[agent],
             "mean_return": float(np.mean([float(r["episode_return"]) for r in group])),
             "collision_rate": float(np.mean([float(r["collided"]) for r in group])),
-            "near_misses_per_km": float(np.nanmean([float(r["near_misses_per_km"]) for r in group])),
+            "near_misses_per_km": float(
+                np.nanmean([float(r["near_misses_per_km"]) for r in group])
+            ),
             "mean_speed": float(np.mean([float(r["mean_speed"]) for r in group])),
         }
         for agent, group in by_agent.items()
@@ -182,20 +201,20 @@ def main() -> None:
         }
         chosen = choose(candidates)
         target = copy_validated(run, chosen, replace=args.replace)
-        selection["runs"][run.name] = {
+        selection["runs"][_shown(run)] = {
             "run": _shown(run),
             "chosen_steps": chosen,
             "validated": _shown(target),
             "snapshots": {str(s): candidates[s] for s in sorted(candidates)},
         }
-        print(f"{run.name}: snapshot {chosen} steps")
+        print(f"{_shown(run)}: snapshot {chosen} steps")
         for s in sorted(candidates):
             c = candidates[s]
             mark = " <- chosen" if s == chosen else ""
             print(
                 f"  {s:>6}  return {c['mean_return']:6.2f}  collisions {c['collision_rate']:.2f}"
                 f"  near misses/km {c['near_misses_per_km']:.2f}  speed {c['mean_speed']:.1f}"
-                f"  ({c['episodes']} episodes){mark}"
+                f"  ({c['episodes']} episodes, {c['failed']} failed){mark}"
             )
     (args.out / "selection.json").write_text(json.dumps(selection, indent=2) + "\n")
 

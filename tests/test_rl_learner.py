@@ -94,9 +94,12 @@ def test_a_double_dqn_gradient_step_regresses_on_the_double_q_target() -> None:
             online(batch.next_observations), target_net(batch.next_observations),
             batch.rewards, batch.dones, 0.9,
         )  # fmt: skip
-        dqn_target = batch.rewards + (1 - batch.dones) * 0.9 * target_net(
-            batch.next_observations
-        ).max(1, keepdim=True).values
+        dqn_target = (
+            batch.rewards
+            + (1 - batch.dones)
+            * 0.9
+            * target_net(batch.next_observations).max(1, keepdim=True).values
+        )
         current = online(batch.observations).gather(1, batch.actions.long())
         expected = torch.nn.functional.smooth_l1_loss(current, expected_target).item()
         plain = torch.nn.functional.smooth_l1_loss(current, dqn_target).item()
@@ -105,7 +108,7 @@ def test_a_double_dqn_gradient_step_regresses_on_the_double_q_target() -> None:
     before = [p.detach().clone() for p in model.q_net.parameters()]
     model.train(gradient_steps=1, batch_size=16)
     assert model.logger.name_to_value["train/loss"] == pytest.approx(expected, rel=1e-5)
-    assert any(not torch.equal(a, b) for a, b in zip(before, model.q_net.parameters()))
+    assert any(not torch.equal(a, b) for a, b in zip(before, model.q_net.parameters(), strict=True))
 
 
 def test_a_linear_rate_reaches_its_end_and_the_run_config_selects_it() -> None:
@@ -151,9 +154,10 @@ def test_the_settings_reach_the_algorithm_and_the_recipe() -> None:
     # a run without them records what it always did: no tau key, SB3's DQN, a constant rate
     plain = rl_agent_config("dqn-graph-50k")
     assert "tau" not in hyperparameters(plain)
-    assert hyperparameters(plain)["target_update_interval"] == ALGO_SETTINGS["dqn"][
-        "target_update_interval"
-    ]
+    assert (
+        hyperparameters(plain)["target_update_interval"]
+        == ALGO_SETTINGS["dqn"]["target_update_interval"]
+    )
     assert algorithm_arguments(plain)["algorithm"]["class"].endswith("dqn.dqn.DQN")
     old = {k: v for k, v in dataclasses.asdict(plain).items() if k not in LEGACY_FIELDS}
     assert TrainAgentConfig.from_dict(old) == dataclasses.replace(
@@ -165,6 +169,7 @@ def test_the_settings_reach_the_algorithm_and_the_recipe() -> None:
 def test_the_stable_agents_are_the_50k_recipe_plus_the_learner_settings() -> None:
     for kind in ("dqn-kinematics", "dqn-graph", "dqn-pred"):
         assert RL_AGENTS[f"{kind}-50k-st"] == {**RL_AGENTS[f"{kind}-50k"], **STABLE_LEARNER}
+        assert RL_AGENTS[f"{kind}-50k-stv"] == RL_AGENTS[f"{kind}-50k-st"]  # another checkpoint
         config = rl_agent_config(f"{kind}-50k-st")
         assert config.total_timesteps == 50_000 and config.collision_penalty == 0.0
 
@@ -190,7 +195,8 @@ def test_a_tiny_stable_run_keeps_snapshots_that_load_as_agents(
     assert [int(row.split(",")[0]) for row in rows] == [30, 60]
     later = SB3Agent(snapshot_dir(out, 60)).model.policy.parameters()
     assert any(
-        not torch.equal(a, b) for a, b in zip(snapshot.model.policy.parameters(), later)
+        not torch.equal(a, b)
+        for a, b in zip(snapshot.model.policy.parameters(), later, strict=True)
     )  # it learned in between
     # a run without --snapshots keeps none
     plain = dataclasses.replace(config, double_q=False)
@@ -210,18 +216,23 @@ def test_validation_chooses_by_return_then_collisions_then_the_later_snapshot() 
 
 def test_validation_summarises_rows_and_names_snapshots_by_path(tmp_path: Path) -> None:
     validate = _validate_module()
+
+    def row(agent, episode, status="ok", ret=10.0, collided=False, near=1.0, speed=20.0):
+        return {"agent": agent, "env": "e", "density": 2.0, "episode": episode, "status": status,
+                "episode_return": ret, "collided": collided, "near_misses_per_km": near,
+                "mean_speed": speed}  # fmt: skip
+
     rows = [
-        {"agent": "a", "status": "ok", "episode_return": 10.0, "collided": True,
-         "near_misses_per_km": 1.0, "mean_speed": 20.0},
-        {"agent": "a", "status": "ok", "episode_return": 20.0, "collided": False,
-         "near_misses_per_km": 3.0, "mean_speed": 24.0},
-        {"agent": "a", "status": "failed", "episode_return": "", "collided": "",
-         "near_misses_per_km": "", "mean_speed": ""},
+        row("a", 0, ret=10.0, collided=True), row("a", 1, ret=20.0, near=3.0, speed=24.0),
+        row("a", 2, status="failed"), row("b", 0), row("b", 1), row("b", 2, ret=99.0),
     ]  # fmt: skip
-    assert validate.summarise(rows) == {
-        "a": {"episodes": 2, "mean_return": 15.0, "collision_rate": 0.5,
-              "near_misses_per_km": 2.0, "mean_speed": 22.0}
+    summary = validate.summarise(rows)
+    assert summary["a"] == {
+        "episodes": 2, "failed": 1, "mean_return": 15.0, "collision_rate": 0.5,
+        "near_misses_per_km": 2.0, "mean_speed": 22.0,
     }  # fmt: skip
+    # episode 2 failed for a: b is ranked without it too
+    assert summary["b"]["episodes"] == 2 and summary["b"]["mean_return"] == 10.0
     with pytest.raises(FileNotFoundError, match="train the run with `train-agent --snapshots`"):
         validate.agent_spec(tmp_path, 10_000)
     (snapshot_dir(tmp_path, 10_000)).mkdir(parents=True)
