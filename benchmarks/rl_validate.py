@@ -159,7 +159,7 @@ def main() -> None:
         default=",".join(map(str, DEFAULT_STEPS)),
         help="the snapshots to play, comma-separated (default: %(default)s)",
     )
-    parser.add_argument("--episodes", type=int, default=12, help="per density (default 12)")
+    parser.add_argument("--episodes", type=int, default=10, help="per density (default 10)")
     parser.add_argument("--densities", default="2.0,2.5", help="default: the study's 2.0,2.5")
     parser.add_argument(
         "--seed", type=int, default=1, help="validation sweep seed (the study's is 0; default 1)"
