@@ -873,7 +873,15 @@ def plot_training_curve(out: str | os.PathLike) -> Path | None:
     ax.set_xlabel("timesteps")
     ax.set_ylabel("episode return")
     ax.set_title(out.name)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper left")
+    if "train_crashed" in curve:  # the training episodes' crash rate, where the Monitor logged it
+        crashed = curve["train_crashed"]
+        window = max(1, min(50, crashed.size // 5))
+        rate = np.convolve(crashed, np.ones(window) / window, mode="valid")
+        twin = ax.twinx()
+        twin.plot(curve["train_steps"][window - 1 :], rate, "k--", lw=1)
+        twin.set_ylim(0, 1)
+        twin.set_ylabel(f"training crash rate (dashed, mean of {window})", fontsize=8)
     fig.tight_layout()
     path = out / "training_curve.png"
     fig.savefig(path, dpi=100)
