@@ -67,13 +67,15 @@ COMPARISONS = (
 #: against itself changed one step (:data:`VARIANT_STEPS`).
 VARIANTS = ("", "-50k", "-50k-g95", "-50k-c12", "-50k-st", "-50k-stv")
 #: (from, to): trained longer; then at a longer discount horizon, with a collision cost, or with
-#: the stabilised learner; then its validated snapshot instead of its final model.
+#: the stabilised learner; then its validated snapshot instead of its final model (and the two
+#: together, against the plain recipe's final model).
 VARIANT_STEPS = (
     ("", "-50k"),
     ("-50k", "-50k-g95"),
     ("-50k", "-50k-c12"),
     ("-50k", "-50k-st"),
     ("-50k-st", "-50k-stv"),
+    ("-50k", "-50k-stv"),
 )
 #: (base, other) across variants and kinds at once, where the question needs it: the goal's
 #: "beats dqn-kinematics" for the agents of a variant without a kinematics agent of its own,

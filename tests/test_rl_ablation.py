@@ -208,7 +208,7 @@ def test_budgets_are_compared_within_and_each_kind_against_its_longer_run(ablati
     # and its validated snapshots: against the same runs' final models
     pairs = ablation.comparisons(kinds | {"dqn-pred-50k-stv"})
     assert ("dqn-pred-50k-st", "dqn-pred-50k-stv") in pairs
-    assert ("dqn-pred-50k", "dqn-pred-50k-stv") not in pairs
+    assert ("dqn-pred-50k", "dqn-pred-50k-stv") in pairs  # the learner and the selection
     assert ablation.split_variant("dqn-pred-50k-stv") == ("dqn-pred", "-50k-stv")
     assert ablation.split_variant("dqn-pred-cv") == ("dqn-pred-cv", "")
     rows = _rows({"dqn-pred-s0": [1, 1], "dqn-pred-50k-s0": [0, 1], "dqn-graph-50k-s1": [0, 0]})
