@@ -85,8 +85,7 @@ from agents.rl_config import (
     SHIPPED_AGENTS,
     TrainAgentConfig,
     algorithm_arguments,
-    hyperparameters,
-    learning_rate_argument,
+    algorithm_kwargs,
     model_class,
     policy_kwargs,
 )
@@ -242,7 +241,7 @@ def _make_model(config: TrainAgentConfig, env: Any, tensorboard: str | None) -> 
         device=config.device,
         tensorboard_log=tensorboard,
         verbose=0,
-        **{**hyperparameters(config), "learning_rate": learning_rate_argument(config)},
+        **algorithm_kwargs(config),
     )
 
 

@@ -49,6 +49,7 @@ __all__ = [
     "TrainAgentConfig",
     "algo_class",
     "algorithm_arguments",
+    "algorithm_kwargs",
     "describe_policy_kwargs",
     "hyperparameters",
     "learning_rate_argument",
@@ -533,6 +534,15 @@ def learning_rate_argument(config: TrainAgentConfig) -> float | LinearRate:
     return LinearRate(config.learning_rate, config.learning_rate_final)
 
 
+def algorithm_kwargs(config: TrainAgentConfig) -> dict[str, Any]:
+    """What a training run passes to its algorithm, besides the policy and the I/O.
+
+    :func:`hyperparameters`, with the ``learning_rate`` of :func:`learning_rate_argument` (a
+    number or the run's schedule).
+    """
+    return {**hyperparameters(config), "learning_rate": learning_rate_argument(config)}
+
+
 def algo_class(algo: str, double_q: bool = False) -> type:
     """The Stable-Baselines3 class of ``algo`` (imported on use: SB3 is heavy).
 
@@ -603,8 +613,7 @@ def algorithm_arguments(config: TrainAgentConfig, **given: Any) -> dict[str, Any
         "seed": config.seed,
         "device": config.device,
         "verbose": 0,
-        **hyperparameters(config),
-        "learning_rate": learning_rate_argument(config),
+        **algorithm_kwargs(config),
         **given,
     }
     algorithm = {**_signature_defaults(cls.__init__), **passed}

@@ -24,13 +24,7 @@ import torch
 
 from agents.agent_files import _SpacesEnv
 from agents.rl import SHIPPED_AGENTS, SB3Agent
-from agents.rl_config import (
-    hyperparameters,
-    learning_rate_argument,
-    model_class,
-    policy_kwargs,
-    rl_agent_config,
-)
+from agents.rl_config import algorithm_kwargs, model_class, policy_kwargs, rl_agent_config
 
 AGENTS = ("dqn-graph-50k", "dqn-graph-50k-st")
 OUT = Path(__file__).resolve().parent / "results" / "rl" / "dqn_step.json"
@@ -38,11 +32,7 @@ OUT = Path(__file__).resolve().parent / "results" / "rl" / "dqn_step.json"
 
 def _model(name: str, observation_space, action_space):
     config = rl_agent_config(name)
-    arguments = {
-        **hyperparameters(config),
-        "learning_rate": learning_rate_argument(config),
-        "learning_starts": 0,
-    }
+    arguments = {**algorithm_kwargs(config), "learning_starts": 0}
     model = model_class(config)(
         "MultiInputPolicy",
         _SpacesEnv(observation_space, action_space),
