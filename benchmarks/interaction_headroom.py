@@ -28,8 +28,15 @@ highway-v0's straight roads, approximate where the ego's heading departs from th
     python benchmarks/interaction_headroom.py --data data/highway-v1
     python benchmarks/interaction_headroom.py --data data/highway-v1 --train-windows 2000 \
         --test-windows 2000   # a quick look
+    python benchmarks/interaction_headroom.py --data data/mixed200 \
+        --test-data heterogeneous=data/heldout-heterogeneous \
+        --test-data aggressive=data/heldout-aggressive \
+        --out benchmarks/results/interaction_headroom_interactive.json
 
-Writes ``benchmarks/results/interaction_headroom.json``.
+Writes ``benchmarks/results/interaction_headroom.json`` (``--out``). ``--test-data NAME=DIR`` scores
+the probes fitted on ``--data`` on the test split of another dataset too (a held-out population);
+``--checkpoints DIR`` takes V-LSTM and SCALE-Net from ``DIR/vlstm`` and ``DIR/scalenet`` instead of
+the shipped ones.
 """
 
 from __future__ import annotations
@@ -200,6 +207,14 @@ def rmse(error: np.ndarray, mask: np.ndarray | None = None) -> dict[str, float]:
     return {f"{h:g}s": float(np.sqrt(dist2[:, k].mean())) for h, k in HORIZONS.items()}
 
 
+def named_dataset(text: str) -> tuple[str, Path]:
+    """``NAME=DIR`` of ``--test-data``."""
+    name, sep, path = text.partition("=")
+    if not sep or not name or not path:
+        raise argparse.ArgumentTypeError(f"expected NAME=DIR (aggressive=data/x), got {text!r}")
+    return name, Path(path)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--data", type=Path, required=True)
@@ -209,10 +224,30 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, default=25)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=ROOT / "results" / "interaction_headroom.json")
+    parser.add_argument(
+        "--test-data",
+        action="append",
+        default=[],
+        type=named_dataset,
+        metavar="NAME=DIR",
+        help="also score the probes on this dataset's test split (repeatable)",
+    )
+    parser.add_argument(
+        "--checkpoints",
+        type=Path,
+        default=SHIPPED_CHECKPOINTS,
+        help="directory holding vlstm/ and scalenet/ (default: the shipped ones)",
+    )
     args = parser.parse_args()
+    names = [name for name, _ in args.test_data]
+    if len(set(names)) != len(names) or "test" in names:
+        raise SystemExit(f"--test-data names must be distinct and not 'test'; got {names}")
+    for name, path in args.test_data:
+        if not path.is_dir():
+            raise SystemExit(f"--test-data {name}={path}: no such dataset directory")
     started = time.perf_counter()
-    vlstm, _ = load_checkpoint(SHIPPED_CHECKPOINTS / "vlstm")
-    scalenet, _ = load_checkpoint(SHIPPED_CHECKPOINTS / "scalenet")
+    vlstm, _ = load_checkpoint(args.checkpoints / "vlstm")
+    scalenet, _ = load_checkpoint(args.checkpoints / "scalenet")
     vlstm.eval()
     scalenet.eval()
     rng = np.random.default_rng(args.seed)
@@ -228,14 +263,24 @@ def main() -> None:
             indices = np.sort(rng.choice(indices, size, replace=False))
         data[split] = collect(dataset, indices, vlstm, scalenet)
         print(f"{split}: {len(indices)} windows, {len(data[split]['n'])} targets", flush=True)
-    test = data["test"]
-    dense = test["n"] >= DENSE
-    results = {
-        "vlstm": {"all": rmse(test["residual"]), "dense": rmse(test["residual"], dense)},
-        "scalenet": {
-            "all": rmse(test["scalenet_error"]),
-            "dense": rmse(test["scalenet_error"], dense),
-        },
+    tests = {"test": data["test"]}
+    for name, path in args.test_data:
+        dataset = WindowDataset(path, "test")
+        indices = np.arange(len(dataset))
+        if len(indices) > args.test_windows:
+            indices = np.sort(rng.choice(indices, args.test_windows, replace=False))
+        tests[name] = collect(dataset, indices, vlstm, scalenet)
+        print(f"{name}: {len(indices)} windows, {len(tests[name]['n'])} targets", flush=True)
+    dense = {name: test["n"] >= DENSE for name, test in tests.items()}
+    scored = {
+        name: {
+            "vlstm": {"all": rmse(test["residual"]), "dense": rmse(test["residual"], dense[name])},
+            "scalenet": {
+                "all": rmse(test["scalenet_error"]),
+                "dense": rmse(test["scalenet_error"], dense[name]),
+            },
+        }
+        for name, test in tests.items()
     }
     for kind in ("own", "own+neighbours", "own+egcn"):
         probe = fit_probe(
@@ -246,24 +291,49 @@ def main() -> None:
             args.epochs,
             args.seed,
         )
-        with torch.no_grad():
-            corrected = probe(torch.tensor(features(test, kind), dtype=torch.float32)).numpy()
-        error = test["residual"] - corrected
-        results[f"vlstm+probe({kind})"] = {"all": rmse(error), "dense": rmse(error, dense)}
-        print(kind, results[f"vlstm+probe({kind})"], flush=True)
+        for name, test in tests.items():
+            with torch.no_grad():
+                x = torch.tensor(features(test, kind), dtype=torch.float32)
+                corrected = probe(x).numpy()
+            error = test["residual"] - corrected
+            scored[name][f"vlstm+probe({kind})"] = {
+                "all": rmse(error),
+                "dense": rmse(error, dense[name]),
+            }
+            print(name, kind, scored[name][f"vlstm+probe({kind})"], flush=True)
+    options = {k: v for k, v in vars(args).items() if k not in ("out", "test_data")}
+    if options["checkpoints"] == SHIPPED_CHECKPOINTS:
+        del options["checkpoints"]
+    command = "python benchmarks/interaction_headroom.py " + " ".join(
+        f"--{k.replace('_', '-')} {v}" for k, v in options.items()
+    )
+    command += "".join(f" --test-data {name}={path}" for name, path in args.test_data)
     report = {
-        "command": "python benchmarks/interaction_headroom.py "
-        + " ".join(f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items() if k != "out"),
+        "command": command,
+        "checkpoints": {
+            "vlstm": str(args.checkpoints / "vlstm"),
+            "scalenet": str(args.checkpoints / "scalenet"),
+        },
         "targets": {s: len(d["n"]) for s, d in data.items()},
-        "dense_targets": int(dense.sum()),
+        "dense_targets": int(dense["test"].sum()),
         "note": "targets with the full 8-step history and 8-step future only; RMSE [m]; "
         f"'dense': scenes with >= {DENSE} vehicles",
-        "rmse": results,
+        "rmse": scored["test"],
         "wall_s": round(time.perf_counter() - started, 1),
     }
+    if args.test_data:
+        report["held_out"] = {
+            name: {
+                "targets": len(tests[name]["n"]),
+                "dense_targets": int(dense[name].sum()),
+                "rmse": scored[name],
+            }
+            for name, _ in args.test_data
+        }
+        report["wall_s"] = round(time.perf_counter() - started, 1)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=1) + "\n")
-    print(json.dumps(results, indent=1))
+    print(json.dumps(scored, indent=1))
 
 
 if __name__ == "__main__":

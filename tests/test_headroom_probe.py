@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import argparse
 import importlib.util
+import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 
 PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "interaction_headroom.py"
@@ -47,3 +50,30 @@ def test_neighbour_slots_hold_the_nearest_vehicle_per_lane_and_side() -> None:
     step5 = 1 + 4 * probe.PROBE_STEPS.index(5)
     s5 = states[0, 5]
     np.testing.assert_allclose(slots[5, step5 : step5 + 4], (s5[5, :4] - s5[1, :4]).numpy())
+
+
+def test_test_data_takes_name_equals_directory() -> None:
+    probe = _probe_module()
+    assert probe.named_dataset("aggressive=data/heldout-aggressive") == (
+        "aggressive",
+        Path("data/heldout-aggressive"),
+    )
+    for bad in ("data/heldout-aggressive", "=data/x", "aggressive="):
+        with pytest.raises(argparse.ArgumentTypeError, match="expected NAME=DIR"):
+            probe.named_dataset(bad)
+
+
+def test_bad_test_data_is_refused_before_any_work(monkeypatch, tmp_path) -> None:
+    probe = _probe_module()
+    out = tmp_path / "report.json"
+    argv = ["interaction_headroom.py", "--data", str(tmp_path), "--out", str(out)]
+    cases = {
+        "no such dataset directory": ["--test-data", f"x={tmp_path / 'missing'}"],
+        "must be distinct": ["--test-data", f"x={tmp_path}", "--test-data", f"x={tmp_path}"],
+        "not 'test'": ["--test-data", f"test={tmp_path}"],
+    }
+    for message, extra in cases.items():
+        monkeypatch.setattr(sys, "argv", argv + extra)
+        with pytest.raises(SystemExit, match=message):
+            probe.main()
+    assert not out.exists()
