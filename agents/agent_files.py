@@ -261,8 +261,14 @@ def save_agent(
     """
     directory = Path(directory)
     config = TrainAgentConfig.from_dict(recipe["config"])
-    if not isinstance(model, model_class(config)):
-        raise TypeError(f"recipe says algo {config.algo!r}; got a {type(model).__name__} model")
+    expected = model_class(config)
+    # exactly the recipe's class: a DoubleDQN is a DQN, but a recipe without double_q would
+    # rebuild it as SB3's DQN and train it on with another target
+    if type(model) is not expected:
+        raise TypeError(
+            f"recipe says algo {config.algo!r} (double_q={config.double_q}), which trains a "
+            f"{expected.__name__}; got a {type(model).__name__} model"
+        )
     config_path, weights_path = directory / CONFIG_FILE, directory / POLICY_FILE
     if not overwrite and weights_path.exists():
         raise FileExistsError(f"{weights_path} exists; pass overwrite=True to replace it")

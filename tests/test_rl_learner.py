@@ -286,3 +286,21 @@ def test_the_monitor_logs_whether_each_training_episode_crashed(tmp_path: Path) 
     venv.close()
     eval_env.close()
     assert log.read_text().splitlines()[1] == "r,l,t"
+
+
+def test_a_model_is_saved_only_under_a_recipe_that_rebuilds_its_own_class(tmp_path: Path) -> None:
+    from stable_baselines3 import DQN
+
+    from agents.agent_files import save_agent
+
+    kwargs = {"learning_starts": 0, "buffer_size": 100, "policy_kwargs": {"net_arch": [8]}}
+    plain = dataclasses.asdict(TrainAgentConfig(algo="dqn"))
+    double = {**plain, "double_q": True}
+    cases = (
+        (DoubleDQN("MlpPolicy", _Box(), **kwargs), plain, "trains a DQN; got a DoubleDQN"),
+        (DQN("MlpPolicy", _Box(), **kwargs), double, "trains a DoubleDQN; got a DQN"),
+    )
+    for model, config, message in cases:
+        with pytest.raises(TypeError, match=message):
+            save_agent(model, tmp_path / "agent", {"config": config})
+        assert not (tmp_path / "agent").exists()
