@@ -82,6 +82,8 @@ VARIANT_STEPS = (
 #: against the kinematics agent of the plain 5·10⁴-step recipe (used only while that variant has
 #: none).
 CROSS_VARIANT = (
+    ("dqn-kinematics-50k", "dqn-pred-50k-g95"),
+    ("dqn-kinematics-50k", "dqn-graph-50k-g95"),
     ("dqn-kinematics-50k", "dqn-pred-50k-c12"),
     ("dqn-kinematics-50k", "dqn-graph-50k-c12"),
     ("dqn-kinematics-50k", "dqn-pred-50k-st"),

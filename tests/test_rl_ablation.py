@@ -183,6 +183,9 @@ def test_budgets_are_compared_within_and_each_kind_against_its_longer_run(ablati
     assert ("dqn-pred-50k", "dqn-pred-50k-g95") in pairs and ("dqn-pred", "dqn-pred-50k") in pairs
     assert ("dqn-pred", "dqn-pred-50k-g95") not in pairs
     assert ablation.split_variant("dqn-pred-cv-50k-g95") == ("dqn-pred-cv", "-50k-g95")
+    assert not [p for p in pairs if "dqn-kinematics-50k" in p]  # none in the set
+    pairs = ablation.comparisons({"dqn-kinematics-50k", "dqn-pred-50k-g95"})
+    assert pairs == [("dqn-kinematics-50k", "dqn-pred-50k-g95")]  # the goal's third comparison
     # the collision cost: within its variant, each kind against its plain self, and against the
     # plain kinematics agent only while no kinematics agent of the variant exists
     kinds = {"dqn-kinematics-50k", "dqn-graph-50k", "dqn-pred-50k", "dqn-graph-50k-c12",
