@@ -330,7 +330,6 @@ def main() -> None:
             }
             for name, _ in args.test_data
         }
-        report["wall_s"] = round(time.perf_counter() - started, 1)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=1) + "\n")
     print(json.dumps(scored, indent=1))
