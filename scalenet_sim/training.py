@@ -33,7 +33,7 @@ import math
 import os
 import random
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -111,6 +111,12 @@ class TrainConfig:
     truncate_history: float = 0.0
     """Fraction of each vehicle's training histories cut to 1…T observed steps (uniform), as the
     wrapper masks a vehicle that just appeared; 0 trains on full histories only."""
+    population_weights: dict[str, float] = field(default_factory=dict)
+    """Loss weight of each driver population's training windows, e.g. ``{"default": 4.0,
+    "aggressive": 0.5}`` (a population not named weighs 1; a rollout's population is the one
+    ``generate-data`` recorded, ``default`` where none is). Each window's squared errors and
+    vehicle count are weighted (:func:`rmse_loss`): populations whose errors differ threefold
+    otherwise make shares of the loss ninefold apart. Empty: eq. 10 as it is."""
 
     def __post_init__(self) -> None:
         problems = []
@@ -126,6 +132,13 @@ class TrainConfig:
             problems.append("decay must be >= 0, batch_size and stride >= 1")
         if self.balance not in ("none", "oversample", "downsample"):
             problems.append(f"balance must be none, oversample or downsample; got {self.balance!r}")
+        bad = {
+            k: v
+            for k, v in self.population_weights.items()
+            if not isinstance(v, int | float) or isinstance(v, bool) or not 0 < v < math.inf
+        }
+        if bad:
+            problems.append(f"population_weights must be positive finite numbers; got {bad}")
         if problems:
             raise ValueError("TrainConfig: " + "; ".join(problems))
 
@@ -183,6 +196,27 @@ class WindowDataset(torch.utils.data.Dataset):
         self.centre = np.concatenate([w.centre[k] for _, w, k in keep])
         self.maneuver = np.concatenate([w.maneuver[k] for _, w, k in keep])
         self.n_vehicles = np.concatenate([w.n_vehicles[k] for _, w, k in keep])
+        #: each rollout's driver population (``default`` where the rollout records none)
+        self.rollout_population = np.array(
+            [str(r.source.get("traffic", {}).get("population", "default")) for r in self.rollouts]
+        )
+
+    def window_weights(self, weights: Mapping[str, float], strict: bool = True) -> np.ndarray:
+        """Each window's weight: its rollout's population's entry of ``weights`` (1 if absent).
+
+        Raises:
+            ValueError: ``strict`` and ``weights`` names a population that no rollout of this
+                split has (a misspelt name would otherwise weigh nothing).
+        """
+        present = sorted(set(self.rollout_population.tolist()))
+        unknown = sorted(set(weights) - set(present))
+        if unknown and strict:
+            raise ValueError(
+                f"population weights for {unknown}, but the rollouts of this split have the "
+                f"populations {present}"
+            )
+        per_rollout = np.array([float(weights.get(p, 1.0)) for p in self.rollout_population])
+        return per_rollout[self.rollout_index]
 
     def __len__(self) -> int:
         return int(self.start.shape[0])
@@ -248,10 +282,21 @@ def squared_errors(predicted: torch.Tensor, batch: Batch) -> torch.Tensor:
     return torch.where(batch.future_valid, dist, torch.zeros_like(dist))
 
 
-def rmse_loss(predicted: torch.Tensor, batch: Batch) -> torch.Tensor:
-    """Eq. 10 on a batch: sqrt(Σ dist² / number of predicted vehicles)."""
-    vehicles = batch.future_valid.any(-1).sum().clamp(min=1)
-    return torch.sqrt(squared_errors(predicted, batch).sum() / vehicles + 1e-12)
+def rmse_loss(
+    predicted: torch.Tensor, batch: Batch, weights: torch.Tensor | None = None
+) -> torch.Tensor:
+    """Eq. 10 on a batch: sqrt(Σ dist² / number of predicted vehicles).
+
+    ``weights`` (``[B]``, one per scene) weigh each scene's squared distances and its vehicles
+    alike — a weighted mean under the root, so weights of 1 give eq. 10 exactly.
+    """
+    if weights is None:
+        vehicles = batch.future_valid.any(-1).sum().clamp(min=1)
+        return torch.sqrt(squared_errors(predicted, batch).sum() / vehicles + 1e-12)
+    per_scene = squared_errors(predicted, batch).sum((1, 2))  # [B]
+    vehicles = batch.future_valid.any(-1).sum(1).to(per_scene.dtype)  # [B]
+    total = (weights * vehicles).sum().clamp(min=1e-12)
+    return torch.sqrt((weights * per_scene).sum() / total + 1e-12)
 
 
 def truncate_histories(
@@ -297,6 +342,7 @@ def evaluate(
     dataset: WindowDataset,
     indices: Sequence[int] | None = None,
     batch_size: int = 128,
+    weights: Sequence[float] | np.ndarray | None = None,
 ) -> dict[str, Any]:
     """RMSE per horizon, overall, per manoeuvre and per scene size of a predictor on windows.
 
@@ -306,6 +352,9 @@ def evaluate(
         dataset: the windows.
         indices: the subset to use (default: all).
         batch_size: scenes per forward pass.
+        weights: one per window of ``indices`` (:meth:`WindowDataset.window_weights`): adds
+            ``rmse_all_weighted``, the RMSE over all horizons with each window's squared errors
+            and observed steps weighted, as :func:`rmse_loss` weighs them in training.
 
     Returns:
         ``{"rmse": {"1s": …, …, "4s": …}, "rmse_all": …, "by_maneuver": {name: {"4s": …}},
@@ -313,14 +362,25 @@ def evaluate(
         is ``sqrt(mean over observed predicted vehicles of dist²)``.
     """
     indices = range(len(dataset)) if indices is None else indices
+    if weights is not None and len(weights) != len(indices):
+        raise ValueError(f"evaluate: {len(weights)} weights for {len(indices)} windows")
     total = torch.zeros(8, dtype=torch.float64)
     count = torch.zeros(8, dtype=torch.float64)
+    weighted = [0.0, 0.0]
+    done = 0
     per_class = {k: [0.0, 0] for k in range(len(MANEUVERS))}
     per_size: dict[int, list[float]] = {}
     for batch in _batches(dataset, list(indices), batch_size, dataset.radius):
         errors = squared_errors(predict(batch.scene), batch).double()  # [B, N, F]
         total += errors.sum((0, 1))
         count += batch.future_valid.sum((0, 1)).double()
+        if weights is not None:
+            w = torch.as_tensor(
+                np.asarray(weights[done : done + len(batch.maneuver)]), dtype=torch.float64
+            )
+            weighted[0] += float((w * errors.sum((1, 2))).sum())
+            weighted[1] += float((w * batch.future_valid.sum((1, 2)).double()).sum())
+            done += len(batch.maneuver)
         last = errors[..., 7]
         seen = batch.future_valid[..., 7]
         for b in range(len(batch.maneuver)):
@@ -331,7 +391,13 @@ def evaluate(
             entry[0] += s
             entry[1] += c
     rmse = torch.sqrt(total / count.clamp(min=1))
+    extra = (
+        {}
+        if weights is None
+        else {"rmse_all_weighted": math.sqrt(weighted[0] / max(weighted[1], 1e-12))}
+    )
     return {
+        **extra,
         "rmse": {f"{h:g}s": float(rmse[k]) for h, k in HORIZONS.items()},
         "rmse_all": float(torch.sqrt(total.sum() / count.sum().clamp(min=1))),
         "by_maneuver": {
@@ -446,7 +512,8 @@ def train(
         progress: show progress bars (rank 0).
 
     Returns:
-        ``{"best_val_rmse": …, "best_epoch": …, "epochs_done": …, "wall_s": …}``.
+        ``{"best_val_rmse": …, "best_epoch": …, "epochs_done": …, "wall_s": …}`` (the validation
+        RMSE population-weighted as the loss, when the run has ``population_weights``).
     """
     distributed, device = _init_processes(config)
     rank, _ = _world()
@@ -460,6 +527,13 @@ def train(
         config.data, "train", config.include_crash, config.stride, config.radius
     )
     val_set = WindowDataset(config.data, "val", False, config.stride, config.radius)
+    # Checked here too, before anything is written: a misspelt population leaves no folder.
+    window_weights = val_weights = None
+    if config.population_weights:
+        window_weights = train_set.window_weights(config.population_weights)
+    val_indices = _validation_subset(config, len(val_set))
+    if config.population_weights:  # the best epoch is chosen by the loss's own weighting
+        val_weights = val_set.window_weights(config.population_weights, strict=False)[val_indices]
     # The same run stopped (failed, or was killed) before its first checkpoint: nothing it wrote
     # holds a result (its start files are written again), so it starts again, with or without
     # --resume.
@@ -467,7 +541,6 @@ def train(
     resume = resume and not restart
     if rank == 0:
         _start_out(out, config, resume, restart, list(zip(sources, loaded, strict=True)))
-    val_indices = _validation_subset(config, len(val_set))
 
     model = model.to(device)
     wrapped: torch.nn.Module = model
@@ -490,13 +563,20 @@ def train(
             optimizer = torch.optim.Adam(model.parameters(), lr=config.lr[1])
             run.phase_step, run.phase = 0, phase
         losses, lr = _train_epoch(
-            config, wrapped, optimizer, train_set, run, device, progress and rank == 0
+            config,
+            wrapped,
+            optimizer,
+            train_set,
+            run,
+            device,
+            progress and rank == 0,
+            window_weights,
         )
         run.epoch += 1
         if rank == 0:
             assert writer is not None
             model.eval()
-            metrics = evaluate(model, val_set, val_indices)
+            metrics = evaluate(model, val_set, val_indices, weights=val_weights)
             _save_epoch(out, config, model, metrics, run, started)
             _log_epoch(out, writer, run, metrics, losses, lr, started)
             _save_state(out / _STATE_FILE, model, optimizer, run)
@@ -628,10 +708,12 @@ def _train_epoch(
     run: _RunState,
     device: torch.device,
     progress: bool,
+    window_weights: np.ndarray | None = None,
 ) -> tuple[list[float], float]:
     """One epoch over this process's shard of the epoch's windows: ``(losses, last lr)``.
 
     Advances ``run.phase_step`` (the decay clock) once per batch; the lr is NaN without batches.
+    ``window_weights`` (one per training window) weigh the loss (:func:`rmse_loss`).
     """
     rank, world = _world()
     rng = np.random.default_rng([config.seed, run.epoch])
@@ -648,19 +730,26 @@ def _train_epoch(
     def transform(item: tuple) -> tuple:
         return truncate_histories(item, config.truncate_history, cut_rng)
 
-    for batch in _batches(
-        train_set,
-        indices[: n_batches * config.batch_size],
-        config.batch_size,
-        config.radius,
-        transform if config.truncate_history > 0 else None,
+    used = indices[: n_batches * config.batch_size]
+    for number, batch in enumerate(
+        _batches(
+            train_set,
+            used,
+            config.batch_size,
+            config.radius,
+            transform if config.truncate_history > 0 else None,
+        )
     ):
         lr = config.lr[run.phase] / (1.0 + config.decay * run.phase_step)
         for group in optimizer.param_groups:
             group["lr"] = lr
         scene = batch.scene.to(device)
         predicted = wrapped(scene)
-        loss = rmse_loss(predicted, _to(batch, device))
+        weights = None
+        if window_weights is not None:
+            chosen = used[number * config.batch_size : (number + 1) * config.batch_size]
+            weights = torch.as_tensor(window_weights[chosen], dtype=torch.float32, device=device)
+        loss = rmse_loss(predicted, _to(batch, device), weights)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
@@ -680,7 +769,10 @@ def _save_epoch(
     run: _RunState,
     started: float,
 ) -> None:
-    """Checkpoint ``last/`` every epoch and ``best/`` at a new lowest validation RMSE."""
+    """Checkpoint ``last/`` every epoch and ``best/`` at a new lowest validation RMSE.
+
+    The RMSE is weighted by population as the loss is, when the run has ``population_weights``.
+    """
     meta = {
         "train_config": config.to_dict(),
         "epoch": run.epoch,
@@ -688,8 +780,9 @@ def _save_epoch(
         "wall_s": time.time() - started,
     }
     save_checkpoint(model, out / "last", metadata=meta, overwrite=True)
-    if metrics["rmse_all"] < run.best:
-        run.best, run.best_epoch = metrics["rmse_all"], run.epoch
+    score = metrics.get("rmse_all_weighted", metrics["rmse_all"])
+    if score < run.best:
+        run.best, run.best_epoch = score, run.epoch
         save_checkpoint(model, out / "best", metadata=meta, overwrite=True)
 
 
@@ -710,6 +803,11 @@ def _log_epoch(
         "train_loss": float(np.mean(losses)) if losses else float("nan"),
         "val_rmse": metrics["rmse_all"],
         **{f"val_rmse_{k}": v for k, v in metrics["rmse"].items()},
+        **(
+            {"val_rmse_weighted": metrics["rmse_all_weighted"]}
+            if "rmse_all_weighted" in metrics
+            else {}
+        ),
         "wall_s": time.time() - started,
     }
     _append_csv(out / "log.csv", row)

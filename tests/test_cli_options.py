@@ -130,12 +130,13 @@ def test_the_flag_names_users_know_map_to_the_fields(monkeypatch) -> None:
         '{"hidden": 8}', "--epochs", "3", "--epochs2", "0", "--lr", "0.01", "--lr2", "0.001",
         "--decay", "0", "--batch-size", "4", "--epoch-windows", "100", "--balance", "none",
         "--include-crash", "--seed", "7", "--device", "cuda", "--init-from", "a",
-        "--init-from", "b", "--resume", "--no-progress",
+        "--init-from", "b", "--population-weights", '{"default": 4, "aggressive": 0.5}',
+        "--resume", "--no-progress",
     ])  # fmt: skip
     assert calls["config"] == TrainConfig(
         data="x", model="vlstm", model_config={"hidden": 8}, epochs=(3, 0), lr=(0.01, 0.001),
         decay=0.0, batch_size=4, epoch_windows=100, balance="none", include_crash=True, seed=7,
-        device="cuda", init_from=("a", "b"),
+        device="cuda", init_from=("a", "b"), population_weights={"default": 4, "aggressive": 0.5},
     )  # fmt: skip
     assert (calls["resume"], calls["progress"]) == (True, False)
     calls = _captured(monkeypatch, [

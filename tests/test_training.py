@@ -361,3 +361,110 @@ def test_training_with_truncated_histories_runs_and_is_recorded(dataset_dir, tmp
     assert recorded["truncate_history"] == 0.5
     with pytest.raises(ValueError, match=r"truncate_history must be in \[0, 1\]"):
         TrainConfig(**common, truncate_history=1.5)
+
+
+def test_weighted_loss_is_a_weighted_mean_under_the_root() -> None:
+    states = np.zeros((16, 2, 5))
+    states[:, 1, 0] = 10.0
+    valid = np.ones((16, 2), bool)
+    batch = collate([(states, valid, 0, 2), (states, valid, 0, 2)])
+    predicted = batch.future.clone()
+    predicted[0, 1, :, 0] += 1.0  # scene 0: 1 m off at 8 steps → Σ dist² = 8
+    predicted[1, 1, :, 0] += 3.0  # scene 1: 3 m off → Σ dist² = 72
+    ones = torch.ones(2)
+    assert float(rmse_loss(predicted, batch, ones)) == pytest.approx(
+        float(rmse_loss(predicted, batch))
+    )
+    # one target vehicle per scene: sqrt((4·8 + 1·72) / (4·1 + 1·1))
+    weighted = rmse_loss(predicted, batch, torch.tensor([4.0, 1.0]))
+    assert float(weighted) == pytest.approx(np.sqrt((4 * 8 + 72) / 5))
+
+
+@pytest.fixture(scope="module")
+def populations_dir(tmp_path_factory) -> Path:
+    """Rollouts 0, 1 recorded as default traffic, 2, 3 as aggressive, 4 with no record."""
+    root = tmp_path_factory.mktemp("populations")
+    for seed in range(6):
+        rollout = _synthetic_rollout(seed)
+        if seed < 4:
+            population = "default" if seed < 2 else "aggressive"
+            rollout.source["traffic"] = {"population": population}
+        split = "train" if seed < 5 else "val"
+        save_rollout(rollout, root / "rollouts" / split / f"{seed:07d}.npz")
+    return root
+
+
+def test_window_weights_follow_each_rollouts_population(populations_dir) -> None:
+    windows = WindowDataset(populations_dir, "train")
+    assert windows.rollout_population.tolist() == [
+        "default",
+        "default",
+        "aggressive",
+        "aggressive",
+        "default",  # a rollout that records no population is highway-env's own traffic
+    ]
+    weights = windows.window_weights({"default": 4.0})
+    expected = np.where(np.isin(windows.rollout_index, [2, 3]), 1.0, 4.0)
+    np.testing.assert_array_equal(weights, expected)
+    with pytest.raises(ValueError, match=r"\['agressive'\].*\['aggressive', 'default'\]"):
+        windows.window_weights({"agressive": 0.5})
+
+
+def test_training_with_population_weights_is_recorded_and_checked(
+    populations_dir, tmp_path
+) -> None:
+    common = dict(
+        data=str(populations_dir),
+        model="vlstm",
+        batch_size=16,
+        balance="none",
+        epoch_windows=32,
+        epochs=(1, 0),
+        model_config={"encoder_hidden": 8, "decoder_hidden": 8},
+    )
+    plain = train(TrainConfig(**common), tmp_path / "plain", progress=False)
+    ones = train(
+        TrainConfig(**common, population_weights={"default": 1.0}),
+        tmp_path / "ones",
+        progress=False,
+    )
+    assert ones["best_val_rmse"] == pytest.approx(plain["best_val_rmse"], rel=1e-5)
+    weighted = train(
+        TrainConfig(**common, population_weights={"default": 8.0, "aggressive": 0.25}),
+        tmp_path / "weighted",
+        progress=False,
+    )
+    assert weighted["best_val_rmse"] != pytest.approx(plain["best_val_rmse"], rel=1e-5)
+    recorded = json.loads((tmp_path / "weighted" / "train_config.json").read_text())
+    assert recorded["population_weights"] == {"default": 8.0, "aggressive": 0.25}
+    # the best epoch is chosen by the validation RMSE weighted as the loss
+    rows = list(csv.DictReader((tmp_path / "weighted" / "log.csv").open()))
+    assert float(rows[0]["val_rmse_weighted"]) == pytest.approx(weighted["best_val_rmse"])
+    assert "val_rmse_weighted" not in next(csv.DictReader((tmp_path / "plain" / "log.csv").open()))
+    with pytest.raises(ValueError, match="population weights for"):
+        train(
+            TrainConfig(**common, population_weights={"congested": 2.0}),
+            tmp_path / "misspelt",
+            progress=False,
+        )
+    assert not (tmp_path / "misspelt").exists()  # refused before anything was written
+    with pytest.raises(ValueError, match="population_weights must be positive finite"):
+        TrainConfig(**common, population_weights={"default": -1.0})
+
+
+def test_evaluate_weighs_windows_as_the_loss(populations_dir) -> None:
+    windows = WindowDataset(populations_dir, "train")
+    model, _ = load_checkpoint(ROOT / "scalenet_sim" / "checkpoints" / "vlstm")
+    model.eval()
+    indices = np.arange(0, len(windows), 3)
+    plain = evaluate(model, windows, indices)
+    ones = evaluate(model, windows, indices, weights=np.ones(len(indices)))
+    assert ones["rmse_all_weighted"] == pytest.approx(plain["rmse_all"])
+    # only the aggressive rollouts' windows count: their own RMSE
+    aggressive = np.isin(windows.rollout_index[indices], [2, 3])
+    only = evaluate(model, windows, indices, weights=aggressive.astype(float) + 1e-9)
+    alone = evaluate(model, windows, indices[aggressive])
+    assert only["rmse_all_weighted"] == pytest.approx(alone["rmse_all"], rel=1e-6)
+    assert only["rmse_all_weighted"] != pytest.approx(plain["rmse_all"], rel=1e-3)
+    with pytest.raises(ValueError, match="2 weights for"):
+        evaluate(model, windows, indices, weights=[1.0, 1.0])
