@@ -353,8 +353,9 @@ def evaluate(
         indices: the subset to use (default: all).
         batch_size: scenes per forward pass.
         weights: one per window of ``indices`` (:meth:`WindowDataset.window_weights`): adds
-            ``rmse_all_weighted``, the RMSE over all horizons with each window's squared errors
-            and observed steps weighted, as :func:`rmse_loss` weighs them in training.
+            ``rmse_all_weighted``, ``rmse_all`` with each window's squared errors and observed
+            steps multiplied by its weight (training's :func:`rmse_loss` weighs the same
+            windows, counting vehicles instead of steps).
 
     Returns:
         ``{"rmse": {"1s": …, …, "4s": …}, "rmse_all": …, "by_maneuver": {name: {"4s": …}},
