@@ -70,13 +70,23 @@ def ratio(rows: list[dict], a: str, b: str, draws: int = 10000) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--set", action="append", required=True, metavar="NAME=DIR")
-    parser.add_argument(
-        "--predictors", required=True, help="comma-separated checkpoints; first is A"
-    )
+    parser.add_argument("--set", action="append", default=[], metavar="NAME=DIR")
+    parser.add_argument("--predictors", help="comma-separated checkpoints; first is A")
     parser.add_argument("--windows", type=int, default=500, help="seeded windows per rollout")
     parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument(
+        "--pool-only",
+        action="store_true",
+        help="only (re)compute the ratios pooled over every set's rollouts of an existing --out",
+    )
     args = parser.parse_args()
+    if args.pool_only:
+        document = json.loads(args.out.read_text())
+        _pool(document)
+        args.out.write_text(json.dumps(document, indent=1) + "\n")
+        return
+    if not args.set or not args.predictors:
+        parser.error("--set and --predictors are required (unless --pool-only)")
     names = args.predictors.split(",")
     predictors = {name: load_predictor(name) for name in names}
     document: dict = {"predictors": names, "windows_per_rollout": args.windows, "sets": {}}
@@ -92,7 +102,17 @@ def main() -> None:
                 f"{label}: {b} / {names[0]} = {r['ratio']:.3f} {r['ci95']} "
                 f"(worse in {r['rollouts_where_b_is_worse']}/{r['rollouts']} rollouts)"
             )
+    _pool(document)
     args.out.write_text(json.dumps(document, indent=1) + "\n")
+
+
+def _pool(document: dict) -> None:
+    """The ratios against the first predictor over the rollouts of all sets together."""
+    names = document["predictors"]
+    rows = [row for entry in document["sets"].values() for row in entry["rollouts"]]
+    document["pooled"] = {b: ratio(rows, names[0], b) for b in names[1:]}
+    for b, r in document["pooled"].items():
+        print(f"all sets: {b} / {names[0]} = {r['ratio']:.3f} {r['ci95']}")
 
 
 if __name__ == "__main__":
