@@ -63,9 +63,10 @@ COMPARISONS = (
 #: trained with an extra −12 on the crash step (agents.rl_config.COLLISION_PENALTY), "-50k-st"
 #: those of the stabilised learner (agents.rl_config.STABLE_LEARNER: Double DQN, a Polyak target,
 #: a decaying learning rate; the final model), "-50k-stv" the same runs' snapshot chosen on
-#: validation episodes. Every comparison is made within a variant; across variants, each kind
-#: against itself changed one step (:data:`VARIANT_STEPS`).
-VARIANTS = ("", "-50k", "-50k-g95", "-50k-c12", "-50k-st", "-50k-stv")
+#: validation episodes, "-50k-g95v" likewise for the γ 0.95 runs. Every comparison is made
+#: within a variant; across variants, each kind against itself changed one step
+#: (:data:`VARIANT_STEPS`).
+VARIANTS = ("", "-50k", "-50k-g95", "-50k-c12", "-50k-st", "-50k-stv", "-50k-g95v")
 #: (from, to): trained longer; then at a longer discount horizon, with a collision cost, or with
 #: the stabilised learner; then its validated snapshot instead of its final model (and the two
 #: together, against the plain recipe's final model).
@@ -76,6 +77,7 @@ VARIANT_STEPS = (
     ("-50k", "-50k-st"),
     ("-50k-st", "-50k-stv"),
     ("-50k", "-50k-stv"),
+    ("-50k-g95", "-50k-g95v"),
 )
 #: (base, other) across variants and kinds at once, where the question needs it: the goal's
 #: "beats dqn-kinematics" for the agents of a variant without a kinematics agent of its own,
@@ -90,6 +92,8 @@ CROSS_VARIANT = (
     ("dqn-kinematics-50k", "dqn-graph-50k-st"),
     ("dqn-kinematics-50k", "dqn-pred-50k-stv"),
     ("dqn-kinematics-50k", "dqn-graph-50k-stv"),
+    ("dqn-kinematics-50k", "dqn-pred-50k-g95v"),
+    ("dqn-kinematics-50k", "dqn-graph-50k-g95v"),
 )
 
 

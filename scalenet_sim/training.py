@@ -530,10 +530,10 @@ def train(
     val_set = WindowDataset(config.data, "val", False, config.stride, config.radius)
     # Checked here too, before anything is written: a misspelt population leaves no folder.
     window_weights = val_weights = None
+    val_indices = _validation_subset(config, len(val_set))
     if config.population_weights:
         window_weights = train_set.window_weights(config.population_weights)
-    val_indices = _validation_subset(config, len(val_set))
-    if config.population_weights:  # the best epoch is chosen by the loss's own weighting
+        # the best epoch is chosen by the loss's own weighting
         val_weights = val_set.window_weights(config.population_weights, strict=False)[val_indices]
     # The same run stopped (failed, or was killed) before its first checkpoint: nothing it wrote
     # holds a result (its start files are written again), so it starts again, with or without

@@ -213,6 +213,12 @@ def test_budgets_are_compared_within_and_each_kind_against_its_longer_run(ablati
     assert ("dqn-pred-50k-st", "dqn-pred-50k-stv") in pairs
     assert ("dqn-pred-50k", "dqn-pred-50k-stv") in pairs  # the learner and the selection
     assert ablation.split_variant("dqn-pred-50k-stv") == ("dqn-pred", "-50k-stv")
+    # the γ 0.95 runs' validated snapshots: against their final models, and within the variant
+    pairs = ablation.comparisons({"dqn-pred-50k-g95", "dqn-pred-50k-g95v", "dqn-graph-50k-g95v"})
+    assert ("dqn-pred-50k-g95", "dqn-pred-50k-g95v") in pairs
+    assert ("dqn-graph-50k-g95v", "dqn-pred-50k-g95v") in pairs
+    assert ("dqn-graph-50k-g95", "dqn-pred-50k-g95v") not in pairs
+    assert ablation.split_variant("dqn-graph-50k-g95v") == ("dqn-graph", "-50k-g95v")
     assert ablation.split_variant("dqn-pred-cv") == ("dqn-pred-cv", "")
     rows = _rows({"dqn-pred-s0": [1, 1], "dqn-pred-50k-s0": [0, 1], "dqn-graph-50k-s1": [0, 0]})
     (cell,) = ablation.ablation(rows)["cells"]

@@ -174,6 +174,13 @@ def test_the_stable_agents_are_the_50k_recipe_plus_the_learner_settings() -> Non
         assert config.total_timesteps == 50_000 and config.collision_penalty == 0.0
 
 
+def test_the_validated_discount_agents_are_the_discount_recipe() -> None:
+    for kind in ("dqn-graph", "dqn-pred"):
+        assert RL_AGENTS[f"{kind}-50k-g95v"] == RL_AGENTS[f"{kind}-50k-g95"]  # another checkpoint
+        config = rl_agent_config(f"{kind}-50k-g95v")
+        assert config.gamma == 0.95 and config.total_timesteps == 50_000
+
+
 def test_a_tiny_stable_run_keeps_snapshots_that_load_as_agents(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
