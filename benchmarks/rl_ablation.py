@@ -493,14 +493,20 @@ def reward_tradeoff(agent_dirs: dict[str, dict[int, Path]], min_steps: int = 8_0
     evaluation (``curve.csv`` rows from ``min_steps`` on, past the first, untrained ones) of the
     given runs. ``b`` and ``c`` say how much return one collision per episode costs and one m/s
     earns, so ``−b / c`` is the speed [m/s] that would pay for one collision per episode.
+
+    A run shipped twice (its final model and its validated snapshot: ``-50k-st`` and
+    ``-50k-stv``) ships the same ``curve.csv`` twice; each run's curve is counted once.
     """
-    rows = [
-        row
-        for dirs in agent_dirs.values()
-        for d in dirs.values()
-        for row in read_curve(d)
-        if row["steps"] >= min_steps
-    ]
+    seen: set[bytes] = set()
+    rows = []
+    for dirs in agent_dirs.values():
+        for d in dirs.values():
+            path = Path(d) / "curve.csv"
+            curve = path.read_bytes() if path.is_file() else b""
+            if curve and curve in seen:
+                continue
+            seen.add(curve)
+            rows += [row for row in read_curve(d) if row["steps"] >= min_steps]
     if len(rows) < 4:
         return {"n_evaluations": len(rows)}
     x = np.array([[1.0, r["collision_rate"], r["mean_speed"]] for r in rows])

@@ -282,6 +282,12 @@ def test_the_reward_tradeoff_is_a_least_squares_fit_over_the_curves(ablation, tm
     text = ablation.markdown({"cells": [], "reward_tradeoff": fit})
     assert "one collision per episode costs what 20 m/s" in text
     assert ablation.reward_tradeoff({}) == {"n_evaluations": 0}
+    # a run shipped twice (final model and validated snapshot) is one run's curve, counted once
+    again = tmp_path / "dqn-graph-50k-stv"
+    again.mkdir()
+    (again / "curve.csv").write_bytes((runs["dqn-graph"][0] / "curve.csv").read_bytes())
+    twice = {**runs, "dqn-graph-50k-stv": {0: again}}
+    assert ablation.reward_tradeoff(twice) == fit
 
 
 def test_collision_timing_and_curve_phases(ablation, tmp_path) -> None:
