@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 from scipy import stats as sps
 
-from agents.rl import read_curve
+from agents.rl import CURVE_FILE, read_curve
 from agents.rl_config import SHIPPED_AGENTS, training_seed_of
 from scalenet_sim.evaluation.stats import bootstrap_mean_ci
 from scalenet_sim.evaluation.store import read_episodes
@@ -501,7 +501,7 @@ def reward_tradeoff(agent_dirs: dict[str, dict[int, Path]], min_steps: int = 8_0
     rows = []
     for dirs in agent_dirs.values():
         for d in dirs.values():
-            path = Path(d) / "curve.csv"
+            path = Path(d) / CURVE_FILE
             curve = path.read_bytes() if path.is_file() else b""
             if curve and curve in seen:
                 continue
