@@ -202,6 +202,34 @@ def welch_ci(
     return {"diff": diff, "ci_low": diff - half, "ci_high": diff + half, "df": float(df)}
 
 
+def paired_seed_ci(base: dict, other: dict, bounds: tuple[float, float] | None = None) -> dict:
+    """``other − base`` paired by training seed, with a Student-t 95 % CI over the seeds.
+
+    The mean of the per-seed differences over the seeds both have (NaN interval below 2).
+
+    ``base`` and ``other`` map a training seed to a value. Meant for one kind one variant step
+    on (:data:`VARIANT_STEPS`), where seed k of both is the same training run (a validated
+    snapshot against the run's final model) or a run started from the same seed; pairing removes
+    the between-seed spread that an unpaired (Welch) interval carries.
+    """
+    shared = sorted(
+        s for s in set(base) & set(other) if math.isfinite(base[s]) and math.isfinite(other[s])
+    )
+    entry = seed_ci([other[s] - base[s] for s in shared])
+    entry = {
+        "n_seeds": entry["n_seeds"],
+        "diff": entry["mean"],
+        "sd": entry["sd"],
+        "ci_low": entry["ci_low"],
+        "ci_high": entry["ci_high"],
+        "seeds": [int(s) for s in shared],
+    }
+    if bounds is not None:
+        low, high = bounds
+        entry = _clip(entry, low - high, high - low)
+    return entry
+
+
 def per_seed(rows: list[dict]) -> dict:
     """``{(kind, env, density): {seed: {metric: mean over the seed's episodes, "n": count}}}``."""
     cells: dict = defaultdict(lambda: defaultdict(lambda: defaultdict(list)))
@@ -320,6 +348,13 @@ def ablation(rows: list[dict], drop_crashed_at_start: bool = True) -> dict:
                     "seed_cis_overlap": bool(overlap) if both else None,
                     "episodes_paired": episode_paired(rows, base, other, env, density, metric),
                 }
+                if split_variant(base)[0] == split_variant(other)[0]:
+                    # the same kind one variant step on: seed k of both is one training seed
+                    entry[metric]["seeds_paired"] = paired_seed_ci(
+                        {s: v[metric] for s, v in seeds[(base, env, density)].items()},
+                        {s: v[metric] for s, v in seeds[(other, env, density)].items()},
+                        BOUNDS.get(metric),
+                    )
             cell["comparisons"].append(entry)
         result["cells"].append(cell)
     result["speed_adjusted"] = speed_adjusted(result)
@@ -438,6 +473,31 @@ def markdown(result: dict) -> str:
                 f"{_fmt(c['near_misses_per_km']['episodes_paired'])} | "
                 f"{_fmt(c['mean_speed']['seeds'])} |"
             )
+    stepped = [
+        (cell, c)
+        for cell in result["cells"]
+        for c in cell["comparisons"]
+        if "seeds_paired" in c["collided"]
+    ]
+    if stepped:
+        lines += [
+            "",
+            "One kind one variant step on, paired by training seed (the mean of the per-seed "
+            "differences over the seeds both have, Student-t 95 % CI; for a validated snapshot "
+            "against the final model, seed k of both is the same run):",
+            "",
+            "| env | density | other − base | seeds | collision rate | near misses [1/km] "
+            "| speed [m/s] |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        lines += [
+            f"| {cell['env']} | {cell['density']} | {c['other']} − {c['base']} | "
+            f"{','.join(map(str, c['collided']['seeds_paired']['seeds'])) or '–'} | "
+            f"{_fmt(c['collided']['seeds_paired'], 3)} | "
+            f"{_fmt(c['near_misses_per_km']['seeds_paired'])} | "
+            f"{_fmt(c['mean_speed']['seeds_paired'])} |"
+            for cell, c in stepped
+        ]
     for adjusted in result.get("speed_adjusted", []):
         lines += [
             "",

@@ -349,3 +349,48 @@ def test_speed_adjusted_residuals_separate_safer_from_slower(ablation) -> None:
     )
     same_speed = _rows({"dqn-graph-s0": [1], "dqn-graph-s1": [0], "dqn-pred-s0": [0]})
     assert ablation.ablation(same_speed)["speed_adjusted"] == []
+
+
+def test_a_variant_step_is_also_paired_by_training_seed(ablation) -> None:
+    # final models of seeds 0–2, validated snapshots of seeds 1–3 (seed 0 kept no snapshots)
+    rows = _rows(
+        {
+            "dqn-pred-50k-g95": [1, 1, 1, 1],
+            "dqn-pred-50k-g95-s1": [1, 1, 0, 0],
+            "dqn-pred-50k-g95-s2": [1, 1, 1, 0],
+            "dqn-pred-50k-g95v-s1": [0, 0, 0, 0],
+            "dqn-pred-50k-g95v-s2": [1, 0, 0, 0],
+            "dqn-pred-50k-g95v-s3": [1, 1, 1, 1],
+            "dqn-graph-50k-g95v-s1": [0, 0, 0, 1],
+            "dqn-graph-50k-g95v-s2": [0, 1, 0, 1],
+        }
+    )
+    (cell,) = ablation.ablation(rows)["cells"]
+    by_pair = {(c["base"], c["other"]): c for c in cell["comparisons"]}
+    step = by_pair[("dqn-pred-50k-g95", "dqn-pred-50k-g95v")]["collided"]
+    paired = step["seeds_paired"]
+    # only seeds 1 and 2 are in both: differences −0.5 and −0.5
+    assert paired["seeds"] == [1, 2] and paired["n_seeds"] == 2
+    assert paired["diff"] == pytest.approx(-0.5)
+    assert paired["ci_low"] == pytest.approx(-0.5) and paired["ci_high"] == pytest.approx(-0.5)
+    # the unpaired comparison uses every seed of each: (0 + 0.25 + 1) / 3 − (1 + 0.5 + 0.75) / 3
+    assert step["seeds"]["diff"] == pytest.approx((1.25 - 2.25) / 3)
+    # two kinds of one variant are not paired by seed
+    assert "seeds_paired" not in by_pair[("dqn-graph-50k-g95v", "dqn-pred-50k-g95v")]["collided"]
+    # a spread of differences gives the t interval of their mean
+    base = {1: 0.5, 2: 0.25, 3: 0.75}
+    other = {1: 0.25, 2: 0.25, 3: 0.25, 4: 0.0}
+    out = ablation.paired_seed_ci(base, other, (0.0, 1.0))
+    d = np.array([-0.25, 0.0, -0.5])
+    half = sps.t.ppf(0.975, 2) * d.std(ddof=1) / math.sqrt(3)
+    assert out["seeds"] == [1, 2, 3]
+    assert out["diff"] == pytest.approx(d.mean())
+    assert out["ci_low"] == pytest.approx(max(d.mean() - half, -1.0))
+    assert out["ci_high"] == pytest.approx(d.mean() + half)
+    assert math.isnan(ablation.paired_seed_ci({0: 0.1}, {0: 0.2})["ci_low"])
+    table = ablation.markdown(ablation.ablation(rows))
+    assert "paired by training seed" in table
+    assert (
+        "| e | 2.5 | dqn-pred-50k-g95v − dqn-pred-50k-g95 | 1,2 | -0.500 [-0.500, -0.500] |"
+        in table
+    )
