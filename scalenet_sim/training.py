@@ -55,6 +55,7 @@ __all__ = [
     "Batch",
     "TrainConfig",
     "WindowDataset",
+    "batches",
     "collate",
     "evaluate",
     "rmse_loss",
@@ -324,13 +325,18 @@ def truncate_histories(
     return states, valid, ego, maneuver
 
 
-def _batches(
+def batches(
     dataset: WindowDataset,
     indices: Sequence[int],
     batch_size: int,
     radius: float,
     transform: Callable[[tuple], tuple] | None = None,
 ) -> Iterator[Batch]:
+    """The windows ``indices`` of ``dataset`` in order, collated ``batch_size`` at a time.
+
+    ``radius`` is the graph's edge radius [m] (:func:`collate`); ``transform``, if given, is
+    applied to each window before collation (training's random history truncation).
+    """
     for start in range(0, len(indices), batch_size):
         items = [dataset[int(i)] for i in indices[start : start + batch_size]]
         yield collate([transform(i) for i in items] if transform else items, radius)
@@ -371,7 +377,7 @@ def evaluate(
     done = 0
     per_class = {k: [0.0, 0] for k in range(len(MANEUVERS))}
     per_size: dict[int, list[float]] = {}
-    for batch in _batches(dataset, list(indices), batch_size, dataset.radius):
+    for batch in batches(dataset, list(indices), batch_size, dataset.radius):
         errors = squared_errors(predict(batch.scene), batch).double()  # [B, N, F]
         total += errors.sum((0, 1))
         count += batch.future_valid.sum((0, 1)).double()
@@ -733,7 +739,7 @@ def _train_epoch(
 
     used = indices[: n_batches * config.batch_size]
     for number, batch in enumerate(
-        _batches(
+        batches(
             train_set,
             used,
             config.batch_size,

@@ -20,7 +20,7 @@ import torch
 
 from scalenet_sim.data.rollout import load_rollout
 from scalenet_sim.predictors import load_predictor
-from scalenet_sim.training import WindowDataset, _batches, squared_errors
+from scalenet_sim.training import WindowDataset, batches, squared_errors
 
 torch.set_num_threads(1)
 
@@ -40,7 +40,7 @@ def per_rollout(directory: Path, predictors: dict, windows: int, seed: int) -> l
         for name, predictor in predictors.items():
             total = count = 0.0
             with torch.no_grad():
-                for batch in _batches(data, list(chosen), 128, data.radius):
+                for batch in batches(data, list(chosen), 128, data.radius):
                     errors = squared_errors(predictor.predict_tensors(batch.scene), batch)
                     total += float(errors[..., 7].sum())
                     count += float(batch.future_valid[..., 7].sum())
