@@ -355,15 +355,16 @@ RL_AGENTS.update(
     }
 )
 #: The discount pilot: the 5·10⁴-step pair at γ 0.95 instead of highway-env's 0.8, a horizon of
-#: ≈ 20 decisions instead of ≈ 5 (``dqn-pred-50k-g95``, ``dqn-graph-50k-g95``: the final model).
-#: ``-50k-g95v`` is the same runs' snapshot chosen on validation episodes
-#: (``benchmarks/rl_validate.py``, the rule fixed before the ``-50k-stv`` study): the same
-#: recipe, another checkpoint, so the selection is the one change.
+#: ≈ 20 decisions instead of ≈ 5 (``dqn-pred-50k-g95``, ``dqn-graph-50k-g95``: the final model),
+#: and the kinematics agent at the same discount (``dqn-kinematics-50k-g95``: the goal's "beats
+#: dqn-kinematics" like for like). ``-50k-g95v`` is the same runs' snapshot chosen on validation
+#: episodes (``benchmarks/rl_validate.py``, the rule fixed before the ``-50k-stv`` study): the
+#: same recipe, another checkpoint, so the selection is the one change.
 RL_AGENTS.update(
     {
         f"{name}-50k-{variant}": {**RL_AGENTS[f"{name}-50k"], "gamma": 0.95}
         for variant in ("g95", "g95v")
-        for name in ("dqn-graph", "dqn-pred")
+        for name in ("dqn-kinematics", "dqn-graph", "dqn-pred")
     }
 )
 #: The collision-cost lever: a crash costs the learner about what it costs the evaluation. Over

@@ -175,7 +175,7 @@ def test_the_stable_agents_are_the_50k_recipe_plus_the_learner_settings() -> Non
 
 
 def test_the_validated_discount_agents_are_the_discount_recipe() -> None:
-    for kind in ("dqn-graph", "dqn-pred"):
+    for kind in ("dqn-kinematics", "dqn-graph", "dqn-pred"):
         assert RL_AGENTS[f"{kind}-50k-g95v"] == RL_AGENTS[f"{kind}-50k-g95"]  # another checkpoint
         config = rl_agent_config(f"{kind}-50k-g95v")
         assert config.gamma == 0.95 and config.total_timesteps == 50_000
