@@ -88,6 +88,7 @@ from agents.rl_config import (
     algorithm_kwargs,
     model_class,
     policy_kwargs,
+    speed_range_of,
 )
 from agents.rl_config import TRAIN_ENV_ID as TRAIN_ENV_ID
 
@@ -180,6 +181,32 @@ class CollisionPenalty(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
+class SpeedRangeReward(gym.Wrapper):
+    """Training reward shaping: highway-env's reward with another speed band.
+
+    highway-env pays its ``high_speed_reward`` term linearly over ``reward_speed_range``
+    (default [20, 30] m/s) and nothing below it, so in dense traffic, where the ego rarely
+    reaches 20 m/s, every collision-free step earns the same whatever its speed. This wrapper
+    replaces each step's reward by the env's own reward recomputed with ``speed_range``
+    (:func:`envs.highway.reward_with_speed_range`: the same terms and weights, only the band
+    changed). Only the training envs wear it (``TrainAgentConfig.reward_speed_range``); SB3's
+    Monitor, inside it, logs highway-env's own reward, as do the evaluations and the study.
+    """
+
+    def __init__(self, env: gym.Env, speed_range: tuple[float, float]) -> None:
+        low, high = speed_range_of(speed_range)
+        super().__init__(env)
+        self.speed_range = (low, high)
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict]:
+        """Step; the reward is the env's own under :attr:`speed_range`."""
+        from envs.highway import reward_with_speed_range
+
+        obs, _, terminated, truncated, info = self.env.step(action)
+        reward = reward_with_speed_range(self.env.unwrapped, self.speed_range, action)
+        return obs, reward, terminated, truncated, info
+
+
 def _make_env(
     env_id: str,
     kwargs: dict[str, Any],
@@ -190,6 +217,7 @@ def _make_env(
     worker: bool = False,
     monitor: bool = True,
     collision_penalty: float = 0.0,
+    reward_speed_range: tuple[float, float] | None = None,
 ) -> gym.Env:
     """A training env (top-level, so ``SubprocVecEnv`` can pickle it under spawn).
 
@@ -204,6 +232,8 @@ def _make_env(
         worker: made in a subprocess: torch on one thread (it shares the cores with the others).
         monitor: wrap in SB3's Monitor.
         collision_penalty: > 0: wrapped (outside the Monitor) in :class:`CollisionPenalty`.
+        reward_speed_range: given: wrapped (outside the Monitor, inside the collision penalty)
+            in :class:`SpeedRangeReward`.
     """
     import scalenet_sim  # noqa: F401  (registers the ids in a spawned worker)
 
@@ -225,6 +255,8 @@ def _make_env(
             override_existing=not append,
             info_keywords=_monitor_keywords(monitor_file, append),
         )
+    if reward_speed_range is not None:
+        env = SpeedRangeReward(env, reward_speed_range)
     if collision_penalty > 0:
         env = CollisionPenalty(env, collision_penalty)
     env.reset(seed=seed)
@@ -647,6 +679,7 @@ def training_envs(
             prediction,
             subproc,
             collision_penalty=config.collision_penalty,
+            reward_speed_range=config.reward_speed_range,
         )
         for i in range(config.n_envs)
     ]

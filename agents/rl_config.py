@@ -57,6 +57,7 @@ __all__ = [
     "policy_kwargs",
     "rl_agent_config",
     "shipped_agent_names",
+    "speed_range_of",
     "training_env_ids",
     "training_seed_of",
 ]
@@ -117,6 +118,11 @@ class TrainAgentConfig:
     """Extra reward ``-collision_penalty`` on the step that crashes the ego, in the training envs
     only (:class:`agents.rl.CollisionPenalty`): the learning-curve evaluations, their returns and
     the study score highway-env's own reward. 0: highway-env's reward unchanged."""
+    reward_speed_range: tuple[float, float] | None = None
+    """[m/s] the speed band of highway-env's ``high_speed_reward`` term in the training envs
+    only (:class:`agents.rl.SpeedRangeReward`): the term rises linearly from 0 at the first
+    speed to 1 at the second. None: the env's own (``reward_speed_range`` [20, 30], which pays
+    nothing below 20 m/s). Evaluations and the study score highway-env's own reward."""
     learning_rate_final: float | None = None
     """The learning rate at the end of the run, reached linearly from ``learning_rate``
     (:class:`LinearRate`); None: constant."""
@@ -166,6 +172,8 @@ class TrainAgentConfig:
         if not math.isfinite(penalty) or penalty < 0:
             raise ValueError(f"collision_penalty must be a finite number >= 0; got {penalty!r}")
         self.collision_penalty = float(penalty)
+        if self.reward_speed_range is not None:
+            self.reward_speed_range = speed_range_of(self.reward_speed_range)
         self._check_learner()
         redraws = self.warmup_redraws
         if isinstance(redraws, bool) or not isinstance(redraws, int) or redraws < 0:
@@ -268,6 +276,22 @@ class TrainAgentConfig:
         return kwargs
 
 
+def speed_range_of(value: Any) -> tuple[float, float]:
+    """``value`` as a ``(low, high)`` speed band [m/s]: two finite numbers, low < high.
+
+    Raises:
+        ValueError: ``value`` is not two numbers, or they are not finite with low < high.
+    """
+    if isinstance(value, str | bytes) or not hasattr(value, "__len__") or len(value) != 2:
+        raise ValueError(f"a reward speed range is two numbers (low, high) in m/s; got {value!r}")
+    if any(isinstance(v, bool) or not isinstance(v, int | float) for v in value):
+        raise ValueError(f"a reward speed range is two numbers (low, high) in m/s; got {value!r}")
+    low, high = float(value[0]), float(value[1])
+    if not (math.isfinite(low) and math.isfinite(high)) or low >= high:
+        raise ValueError(f"a reward speed range needs finite low < high [m/s]; got {value!r}")
+    return low, high
+
+
 def _entry_parameters(env_id: Any) -> tuple[str, ...]:
     """The keyword parameters of a registered id's entry point (none for an unknown id)."""
     import gymnasium as gym
@@ -312,6 +336,7 @@ LEGACY_FIELDS: dict[str, Any] = {
     "eval_seed": EVAL_SEED,
     "warmup_redraws": 0,
     "collision_penalty": 0.0,
+    "reward_speed_range": None,
     "learning_rate_final": None,
     "double_q": False,
     "target_update_interval": None,

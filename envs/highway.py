@@ -53,6 +53,7 @@ __all__ = [
     "observe_inner",
     "on_frames",
     "restore_vehicle_constants",
+    "reward_with_speed_range",
     "rollout_ego",
     "simulate_ahead",
     "simulate_env_ahead",
@@ -360,6 +361,30 @@ def warm_up(base: Any, seconds: float, on_stand_in: Callable[[Any], None] | None
 def observe_inner(base: Any) -> Any:
     """The env's own observation of the scene now (after the road was moved outside ``step``)."""
     return base.observation_type.observe()
+
+
+def reward_with_speed_range(base: Any, speed_range: tuple[float, float], action: Any) -> float:
+    """The env's own reward of its state now, had its ``reward_speed_range`` been ``speed_range``.
+
+    highway-env's ``_reward`` (a weighted sum of ``_rewards``' terms, normalised to [0, 1] with
+    ``normalize_reward``, times ``on_road_reward``) maps the ego's forward speed linearly from
+    ``config["reward_speed_range"]`` to the ``high_speed_reward`` term and clips it to [0, 1];
+    nothing else reads that range. Called right after ``step`` (the state ``step`` rewarded),
+    with that step's action, it gives exactly what ``step`` would have returned under the other
+    range. The env's config is left as it was.
+
+    Raises:
+        KeyError: the env has no ``reward_speed_range`` (its reward has no speed band).
+    """
+    config = base.config
+    if "reward_speed_range" not in config:
+        raise KeyError(f"{type(base).__name__}'s config has no reward_speed_range to replace")
+    saved = config["reward_speed_range"]
+    config["reward_speed_range"] = [float(speed_range[0]), float(speed_range[1])]
+    try:
+        return float(base._reward(action))
+    finally:
+        config["reward_speed_range"] = saved
 
 
 def meta_action_indexes(env: Any) -> dict[str, int]:
