@@ -44,6 +44,7 @@ __all__ = [
     "OBS_KINDS",
     "RL_AGENTS",
     "SHIPPED_AGENTS",
+    "SPEED_BAND",
     "TRAIN_ENV_ID",
     "LinearRate",
     "TrainAgentConfig",
@@ -389,6 +390,20 @@ RL_AGENTS.update(
     {
         f"{name}-50k-{variant}": {**RL_AGENTS[f"{name}-50k"], "gamma": 0.95}
         for variant in ("g95", "g95v")
+        for name in ("dqn-kinematics", "dqn-graph", "dqn-pred")
+    }
+)
+#: The speed-band lever (``-50k-g95r10``): the γ 0.95 recipe with the training envs' speed term
+#: paid from 10 m/s instead of highway-env's 20 (``reward_speed_range`` (10, 30),
+#: :class:`agents.rl.SpeedRangeReward`). At the study's densities the ego rarely reaches 20 m/s,
+#: so under highway-env's band a collision-free step earns the same at 2 m/s as at 19: validation
+#: by return chose near-standstill snapshots, and the learner had no reason to keep up with
+#: traffic, where anticipating the neighbours is what predictions are for. Evaluations and the
+#: study score highway-env's own reward.
+SPEED_BAND = (10.0, 30.0)
+RL_AGENTS.update(
+    {
+        f"{name}-50k-g95r10": {**RL_AGENTS[f"{name}-50k-g95"], "reward_speed_range": SPEED_BAND}
         for name in ("dqn-kinematics", "dqn-graph", "dqn-pred")
     }
 )

@@ -63,13 +63,23 @@ COMPARISONS = (
 #: trained with an extra −12 on the crash step (agents.rl_config.COLLISION_PENALTY), "-50k-st"
 #: those of the stabilised learner (agents.rl_config.STABLE_LEARNER: Double DQN, a Polyak target,
 #: a decaying learning rate; the final model), "-50k-stv" the same runs' snapshot chosen on
-#: validation episodes, "-50k-g95v" likewise for the γ 0.95 runs. Every comparison is made
-#: within a variant; across variants, each kind against itself changed one step
-#: (:data:`VARIANT_STEPS`).
-VARIANTS = ("", "-50k", "-50k-g95", "-50k-c12", "-50k-st", "-50k-stv", "-50k-g95v")
+#: validation episodes, "-50k-g95v" likewise for the γ 0.95 runs, "-50k-g95r10" the γ 0.95 recipe
+#: with the training reward's speed term paid from 10 m/s (agents.rl_config.SPEED_BAND). Every
+#: comparison is made within a variant; across variants, each kind against itself changed one
+#: step (:data:`VARIANT_STEPS`).
+VARIANTS = (
+    "",
+    "-50k",
+    "-50k-g95",
+    "-50k-c12",
+    "-50k-st",
+    "-50k-stv",
+    "-50k-g95v",
+    "-50k-g95r10",
+)
 #: (from, to): trained longer; then at a longer discount horizon, with a collision cost, or with
 #: the stabilised learner; then its validated snapshot instead of its final model (and the two
-#: together, against the plain recipe's final model).
+#: together, against the plain recipe's final model); the γ 0.95 recipe with the speed band.
 VARIANT_STEPS = (
     ("", "-50k"),
     ("-50k", "-50k-g95"),
@@ -78,11 +88,12 @@ VARIANT_STEPS = (
     ("-50k-st", "-50k-stv"),
     ("-50k", "-50k-stv"),
     ("-50k-g95", "-50k-g95v"),
+    ("-50k-g95", "-50k-g95r10"),
 )
 #: (base, other) across variants and kinds at once, where the question needs it: the goal's
 #: "beats dqn-kinematics" for the agents of a variant without a kinematics agent of its own,
-#: against the kinematics agent of the plain 5·10⁴-step recipe (used only while that variant has
-#: none).
+#: against the kinematics agent of the plain 5·10⁴-step recipe, and for the γ 0.95 variants also
+#: against the γ 0.95 kinematics agent (each used only while that variant has none).
 CROSS_VARIANT = (
     ("dqn-kinematics-50k", "dqn-pred-50k-g95"),
     ("dqn-kinematics-50k", "dqn-graph-50k-g95"),
@@ -94,6 +105,10 @@ CROSS_VARIANT = (
     ("dqn-kinematics-50k", "dqn-graph-50k-stv"),
     ("dqn-kinematics-50k", "dqn-pred-50k-g95v"),
     ("dqn-kinematics-50k", "dqn-graph-50k-g95v"),
+    ("dqn-kinematics-50k-g95", "dqn-pred-50k-g95v"),
+    ("dqn-kinematics-50k-g95", "dqn-graph-50k-g95v"),
+    ("dqn-kinematics-50k-g95", "dqn-pred-50k-g95r10"),
+    ("dqn-kinematics-50k-g95", "dqn-graph-50k-g95r10"),
 )
 
 

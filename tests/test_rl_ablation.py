@@ -219,6 +219,20 @@ def test_budgets_are_compared_within_and_each_kind_against_its_longer_run(ablati
     assert ("dqn-graph-50k-g95v", "dqn-pred-50k-g95v") in pairs
     assert ("dqn-graph-50k-g95", "dqn-pred-50k-g95v") not in pairs
     assert ablation.split_variant("dqn-graph-50k-g95v") == ("dqn-graph", "-50k-g95v")
+    # the γ 0.95 kinematics agent: like for like within the variant, and the nearest
+    # kinematics agent of the validated and speed-band variants, which have none of their own
+    kinds = {"dqn-kinematics-50k", "dqn-kinematics-50k-g95", "dqn-pred-50k-g95",
+             "dqn-pred-50k-g95v", "dqn-pred-50k-g95r10", "dqn-graph-50k-g95r10"}  # fmt: skip
+    pairs = ablation.comparisons(kinds)
+    assert ("dqn-kinematics-50k-g95", "dqn-pred-50k-g95") in pairs
+    assert ("dqn-kinematics-50k", "dqn-pred-50k-g95") not in pairs
+    assert ("dqn-kinematics-50k-g95", "dqn-pred-50k-g95v") in pairs
+    assert ("dqn-kinematics-50k", "dqn-pred-50k-g95v") in pairs
+    assert ("dqn-kinematics-50k-g95", "dqn-pred-50k-g95r10") in pairs
+    assert ("dqn-graph-50k-g95r10", "dqn-pred-50k-g95r10") in pairs
+    assert ("dqn-pred-50k-g95", "dqn-pred-50k-g95r10") in pairs
+    assert ("dqn-kinematics-50k-g95", "dqn-kinematics-50k-g95r10") not in pairs  # none trained
+    assert ablation.split_variant("dqn-pred-50k-g95r10") == ("dqn-pred", "-50k-g95r10")
     assert ablation.split_variant("dqn-pred-cv") == ("dqn-pred-cv", "")
     rows = _rows({"dqn-pred-s0": [1, 1], "dqn-pred-50k-s0": [0, 1], "dqn-graph-50k-s1": [0, 0]})
     (cell,) = ablation.ablation(rows)["cells"]

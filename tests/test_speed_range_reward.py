@@ -110,3 +110,17 @@ def test_a_recipe_written_before_the_field_trained_on_the_env_own_band() -> None
 
     again = TrainAgentConfig.from_dict(json.loads(json.dumps(asdict(config))))
     assert again.reward_speed_range == (10.0, 30.0)
+
+
+def test_the_speed_band_agents_are_the_discount_recipe_plus_the_band() -> None:
+    from agents.rl_config import RL_AGENTS, SPEED_BAND, rl_agent_config
+
+    assert SPEED_BAND == (10.0, 30.0)
+    for kind in ("dqn-kinematics", "dqn-graph", "dqn-pred"):
+        assert RL_AGENTS[f"{kind}-50k-g95r10"] == {
+            **RL_AGENTS[f"{kind}-50k-g95"],
+            "reward_speed_range": SPEED_BAND,
+        }
+        config = rl_agent_config(f"{kind}-50k-g95r10")
+        assert config.gamma == 0.95 and config.reward_speed_range == SPEED_BAND
+        assert rl_agent_config(f"{kind}-50k-g95").reward_speed_range is None
