@@ -195,6 +195,11 @@ class SpeedRangeReward(gym.Wrapper):
 
     def __init__(self, env: gym.Env, speed_range: tuple[float, float]) -> None:
         low, high = speed_range_of(speed_range)
+        if "reward_speed_range" not in getattr(env.unwrapped, "config", {}):
+            raise ValueError(
+                f"{type(env.unwrapped).__name__} has no reward_speed_range in its config: its "
+                "reward has no speed band to replace (use a highway-env highway id)"
+            )
         super().__init__(env)
         self.speed_range = (low, high)
 

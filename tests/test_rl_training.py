@@ -157,7 +157,9 @@ def test_every_ablation_agent_has_a_config_and_registers_once_shipped() -> None:
         recorded = json.loads((SHIPPED_AGENTS / name / "config.json").read_text())["config"]
         assert recorded["seed"] == seed, name
         for field, value in RL_AGENTS[base].items():
-            assert recorded.get(field, LEGACY_FIELDS.get(field)) == value, (name, field)
+            # as JSON records it (a tuple, such as a speed band, is recorded as a list)
+            expected = json.loads(json.dumps(value))
+            assert recorded.get(field, LEGACY_FIELDS.get(field)) == expected, (name, field)
     assert training_seed_of("dqn-graph-s2") == ("dqn-graph", 2)
     assert training_seed_of("dqn-pred-cv-s11") == ("dqn-pred-cv", 11)
     assert training_seed_of("lattice-cv") == ("lattice-cv", None)

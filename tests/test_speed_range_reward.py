@@ -76,7 +76,8 @@ def test_only_the_training_envs_wear_it_and_the_monitor_logs_the_raw_reward() ->
             if terminated or truncated:
                 raw = info["episode"]["r"]
                 break
-        assert raw is not None and raw <= shaped + 1e-9  # the wider band never pays less
+        # the wider band never pays less: (v − 10) / 20 ≥ (v − 20) / 10 up to 30 m/s
+        assert raw is not None and raw <= shaped + 1e-9
     finally:
         venv.close()
         eval_env.close()
@@ -96,6 +97,8 @@ def test_a_bad_band_is_refused_with_what_was_expected() -> None:
     assert TrainAgentConfig().reward_speed_range is None
     with pytest.raises(KeyError, match="no reward_speed_range"):
         reward_with_speed_range(type("Bare", (), {"config": {}})(), (10, 30), 0)
+    with pytest.raises(ValueError, match="no reward_speed_range in its config"):
+        SpeedRangeReward(gym.make("CartPole-v1"), (10, 30))
     args = build_parser().parse_args(["train-agent", "--out", "o", "--reward-speed-range", "10,30"])
     assert args.reward_speed_range == (10.0, 30.0)
 
@@ -124,3 +127,32 @@ def test_the_speed_band_agents_are_the_discount_recipe_plus_the_band() -> None:
         config = rl_agent_config(f"{kind}-50k-g95r10")
         assert config.gamma == 0.95 and config.reward_speed_range == SPEED_BAND
         assert rl_agent_config(f"{kind}-50k-g95").reward_speed_range is None
+
+
+def test_the_collision_penalty_is_added_on_top_of_the_band() -> None:
+    from agents.rl import CollisionPenalty
+
+    config = TrainAgentConfig(
+        algo="dqn",
+        obs="kinematics",
+        n_envs=1,
+        reward_speed_range=(10, 30),
+        collision_penalty=12.0,
+        **TINY,
+    )
+    venv, eval_env = training_envs(config, vec_env="dummy")
+    try:
+        outer = venv.envs[0]
+        assert isinstance(outer, CollisionPenalty) and isinstance(outer.env, SpeedRangeReward)
+        base = outer.unwrapped
+        outer.reset(seed=2)
+        _, reward, *_ = outer.step(0)  # no crash: the band's reward alone
+        assert not base.vehicle.crashed
+        assert reward == pytest.approx(reward_with_speed_range(base, (10, 30), 0))
+        base.vehicle.crashed = True  # the next step is a crash step
+        _, reward, terminated, _, info = outer.step(0)
+        assert info["crashed"] and terminated
+        assert reward == pytest.approx(reward_with_speed_range(base, (10, 30), 0) - 12.0)
+    finally:
+        venv.close()
+        eval_env.close()
