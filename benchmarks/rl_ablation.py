@@ -711,8 +711,22 @@ def plot_curves(agent_dirs: dict[str, dict[int, Path]], out: Path) -> Path | Non
     return path
 
 
+#: The marker of each base kind in :func:`plot_speed_risk` (the colour is the variant's).
+KIND_MARKERS = {
+    "dqn-kinematics": "s",
+    "dqn-graph": "o",
+    "dqn-pred": "^",
+    "dqn-pred-cv": "D",
+    "dqn-pred-oracle": "*",
+}
+
+
 def plot_speed_risk(result: dict, out: Path) -> Path | None:
-    """Each training seed's collision rate against its mean speed, per density: the trade-off."""
+    """Each training seed's collision rate against its mean speed, per density: the trade-off.
+
+    The marker says the kind (:data:`KIND_MARKERS`), the colour the variant (:data:`VARIANTS`);
+    one legend for all panels, beside them.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -721,28 +735,39 @@ def plot_speed_risk(result: dict, out: Path) -> Path | None:
     cells = result["cells"]
     if not cells:
         return None
-    figure, axes = plt.subplots(1, len(cells), figsize=(5.5 * len(cells), 4), squeeze=False)
+    figure, axes = plt.subplots(1, len(cells), figsize=(5.5 * len(cells) + 2.5, 4.5), squeeze=False)
     kinds = sorted({kind for cell in cells for kind in cell["kinds"]})
+    colours = plt.get_cmap("tab10")
     for axis, cell in zip(axes[0], cells, strict=True):
-        for i, kind in enumerate(kinds):
+        for kind in kinds:
             seeds = cell["kinds"].get(kind, {}).get("seeds", {})
             if not seeds:
                 continue
+            base, variant = split_variant(kind)
+            colour = colours(VARIANTS.index(variant) % 10 if variant in VARIANTS else 9)
             speed = [v["mean_speed"] for v in seeds.values()]
             risk = [v["collided"] for v in seeds.values()]
-            axis.scatter(speed, risk, color=f"C{i}", label=kind, s=40)
+            axis.scatter(
+                speed, risk, color=colour, marker=KIND_MARKERS.get(base, "x"), label=kind, s=40
+            )
             for seed, x, y in zip(seeds, speed, risk, strict=True):
                 axis.annotate(
-                    f"s{seed}", (x, y), fontsize=7, xytext=(3, 3), textcoords="offset points"
+                    f"s{seed}", (x, y), fontsize=6, xytext=(3, 3), textcoords="offset points"
                 )
         axis.set(
             xlabel="mean speed [m/s]",
             ylabel="collision rate",
             title=f"{cell['env']}, density {cell['density']}",
         )
-        axis.legend(fontsize=8)
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    for axis in axes[0][1:]:  # kinds present only at another density
+        for handle, label in zip(*axis.get_legend_handles_labels(), strict=True):
+            if label not in labels:
+                handles.append(handle)
+                labels.append(label)
+    figure.legend(handles, labels, loc="center right", fontsize=7, frameon=False)
     figure.suptitle("Each training seed: collision rate against mean speed")
-    figure.tight_layout()
+    figure.tight_layout(rect=(0, 0, 1 - 2.5 / (5.5 * len(cells) + 2.5), 1))
     path = out / "speed_risk.png"
     figure.savefig(path, dpi=120)
     plt.close(figure)
