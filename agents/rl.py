@@ -200,15 +200,16 @@ class SpeedRangeReward(gym.Wrapper):
                 f"{type(env.unwrapped).__name__} has no reward_speed_range in its config: its "
                 "reward has no speed band to replace (use a highway-env highway id)"
             )
+        from envs.highway import reward_with_speed_range
+
         super().__init__(env)
         self.speed_range = (low, high)
+        self._recompute = reward_with_speed_range  # imported once, not on every step
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict]:
         """Step; the reward is the env's own under :attr:`speed_range`."""
-        from envs.highway import reward_with_speed_range
-
         obs, _, terminated, truncated, info = self.env.step(action)
-        reward = reward_with_speed_range(self.env.unwrapped, self.speed_range, action)
+        reward = self._recompute(self.env.unwrapped, self.speed_range, action)
         return obs, reward, terminated, truncated, info
 
 
