@@ -45,7 +45,7 @@ from agents.rl_config import (
     describe_policy_kwargs,
     hyperparameters,
     model_class,
-    policy_kwargs,
+    run_policy_kwargs,
 )
 from scalenet_sim.checkpoint import (
     check_format,
@@ -237,7 +237,7 @@ def _build_model(
         return model_class(config)(
             policy="MultiInputPolicy",
             env=_SpacesEnv(observation_space, action_space),
-            policy_kwargs=policy_kwargs(config.obs),
+            policy_kwargs=run_policy_kwargs(config),
             device="cpu",
             verbose=0,
             **arguments,
@@ -289,7 +289,7 @@ def save_agent(
         "weights_sha256": sha256_file(tmp_weights),
         **{k: v for k, v in recipe.items() if k not in _AGENT_FIELDS},
         "policy": "MultiInputPolicy",
-        "policy_kwargs": describe_policy_kwargs(config.obs),
+        "policy_kwargs": describe_policy_kwargs(config),
         "hyperparameters": hyperparameters(config),
         "observation_space": space_to_json(model.observation_space),
         "action_space": space_to_json(model.action_space),
@@ -409,7 +409,7 @@ def _recorded_policy(
             f"{config_path}: field 'policy' is {document.get('policy')!r}, expected "
             "'MultiInputPolicy'"
         )
-    expected_kwargs = json.loads(json.dumps(describe_policy_kwargs(config.obs)))
+    expected_kwargs = json.loads(json.dumps(describe_policy_kwargs(config)))
     if document.get("policy_kwargs") != expected_kwargs:
         raise AgentFileError(
             f"{config_path}: field 'policy_kwargs' is {document.get('policy_kwargs')!r}; this "

@@ -10,7 +10,11 @@ Both read :class:`envs.ScaleNetObservation`'s Dict observation and plug into SB3
 :class:`GraphPredictionExtractor` embeds each slot (its state, and its predicted positions when
 asked for), propagates over the normalised edge tensor (one EGCN-style step: a message per edge
 channel), and pools with attention from the ego plus a masked max — invariant to the order of
-slots 1..M and blind to empty slots.
+slots 1..M and blind to empty slots. With ``relative_velocity`` each slot's input also holds its
+velocity relative to the ego's (the closing speed): SCALE-Net's nodes carry every vehicle's own
+velocity and its edges only |differences| (eqs. 2–4, unsigned), and the ego's edge row is its
+own diagonal, so without it the signed closing speed that Kinematics' relative rows hand the MLP
+exists nowhere before the read-out.
 """
 
 from __future__ import annotations
@@ -50,6 +54,8 @@ class GraphPredictionExtractor(BaseFeaturesExtractor):
         features_dim: size of the output.
         hidden: width of the per-vehicle embeddings.
         use_predictions: read ``predictions`` / ``prediction_mask`` (``graph+predictions``).
+        relative_velocity: every slot's input also holds (vx, vy) minus the ego's, scaled like
+            the velocities (zero for the ego itself).
     """
 
     def __init__(
@@ -58,6 +64,7 @@ class GraphPredictionExtractor(BaseFeaturesExtractor):
         features_dim: int = 128,
         hidden: int = 64,
         use_predictions: bool = True,
+        relative_velocity: bool = False,
     ) -> None:
         super().__init__(observation_space, features_dim)
         for key in (spec.NODES, spec.EDGES, spec.NODE_MASK, spec.PREDICTIONS, spec.PREDICTION_MASK):
@@ -67,10 +74,12 @@ class GraphPredictionExtractor(BaseFeaturesExtractor):
                     f"is missing (got {sorted(observation_space.spaces)})"
                 )
         self.use_predictions = use_predictions
+        self.relative_velocity = relative_velocity
         self.slots = observation_space[spec.NODES].shape[0]
         self.future_steps = observation_space[spec.PREDICTIONS].shape[1]
         self.channels = observation_space[spec.EDGES].shape[-1]
-        width = 5 + 1 + (2 * self.future_steps + 1 if use_predictions else 0)
+        width = 5 + 1 + (2 if relative_velocity else 0)
+        width += (2 * self.future_steps + 1) if use_predictions else 0
         self.encoder = nn.Sequential(
             nn.Linear(width, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU()
         )
@@ -91,6 +100,9 @@ class GraphPredictionExtractor(BaseFeaturesExtractor):
         is_ego = torch.zeros_like(nodes[..., :1])
         is_ego[:, 0] = 1.0
         parts.append(is_ego)
+        if self.relative_velocity:
+            # the closing speed, signed: the slot's velocity minus the ego's (ego frame now)
+            parts.append((nodes[..., 2:4] - nodes[:, :1, 2:4]) / _SPEED_SCALE)
         if self.use_predictions:
             batch = nodes.shape[0]
             future = obs[spec.PREDICTIONS].float()  # [B, M, F, 2], ego frame now

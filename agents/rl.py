@@ -87,10 +87,11 @@ from agents.rl_config import (
     algorithm_arguments,
     algorithm_kwargs,
     model_class,
-    policy_kwargs,
+    run_policy_kwargs,
     speed_range_of,
 )
 from agents.rl_config import TRAIN_ENV_ID as TRAIN_ENV_ID
+from agents.rl_config import policy_kwargs as policy_kwargs
 
 __all__ = [
     "AGENT_FORMAT",
@@ -274,7 +275,7 @@ def _make_model(config: TrainAgentConfig, env: Any, tensorboard: str | None) -> 
     return model_class(config)(
         policy="MultiInputPolicy",
         env=env,
-        policy_kwargs=policy_kwargs(config.obs),
+        policy_kwargs=run_policy_kwargs(config),
         seed=config.seed,
         device=config.device,
         tensorboard_log=tensorboard,

@@ -57,6 +57,7 @@ __all__ = [
     "model_class",
     "policy_kwargs",
     "rl_agent_config",
+    "run_policy_kwargs",
     "shipped_agent_names",
     "speed_range_of",
     "training_env_ids",
@@ -137,6 +138,10 @@ class TrainAgentConfig:
     tau: float = 1.0
     """DQN only: the target update's coefficient, target ← τ·online + (1 − τ)·target at each
     update (1: a copy; below 1 with ``target_update_interval`` 1: Polyak averaging)."""
+    relative_velocity: bool = False
+    """Graph kinds only: every slot's input to the features extractor also holds its velocity
+    minus the ego's, the signed closing speed (:class:`agents.extractors.GraphPredictionExtractor`).
+    Kinematics' rows are relative to the ego already; off: the graph's own velocities only."""
     device: str = "cpu"
     """Torch device of the policy: ``cpu`` or ``cuda``."""
     env_id: str = DEFAULT_ENV_ID
@@ -162,7 +167,7 @@ class TrainAgentConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be a positive integer; got {value!r}")
-        for name in ("batched_prediction", "skip_inner_observation"):
+        for name in ("batched_prediction", "skip_inner_observation", "relative_velocity"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be True or False; got {getattr(self, name)!r}")
         if isinstance(self.eval_seed, bool) or not isinstance(self.eval_seed, int):
@@ -175,6 +180,11 @@ class TrainAgentConfig:
         self.collision_penalty = float(penalty)
         if self.reward_speed_range is not None:
             self.reward_speed_range = speed_range_of(self.reward_speed_range)
+        if self.relative_velocity and self.obs == "kinematics":
+            raise ValueError(
+                "relative_velocity is a setting of the graph kinds' features extractor; the "
+                "kinematics observation is relative to the ego already (got obs 'kinematics')"
+            )
         self._check_learner()
         redraws = self.warmup_redraws
         if isinstance(redraws, bool) or not isinstance(redraws, int) or redraws < 0:
@@ -338,6 +348,7 @@ LEGACY_FIELDS: dict[str, Any] = {
     "warmup_redraws": 0,
     "collision_penalty": 0.0,
     "reward_speed_range": None,
+    "relative_velocity": False,
     "learning_rate_final": None,
     "double_q": False,
     "target_update_interval": None,
@@ -405,6 +416,19 @@ RL_AGENTS.update(
     {
         f"{name}-50k-g95r10": {**RL_AGENTS[f"{name}-50k-g95"], "reward_speed_range": SPEED_BAND}
         for name in ("dqn-kinematics", "dqn-graph", "dqn-pred")
+    }
+)
+#: The closing-speed lever (``-50k-g95rv``): the γ 0.95 recipe of the graph kinds with each slot's
+#: velocity relative to the ego's in the features extractor's input (``relative_velocity``).
+#: SCALE-Net's nodes hold every vehicle's own velocity and its edges unsigned differences, so the
+#: graph extractor had to find the signed closing speed past its pooling, which Kinematics' rows
+#: (relative to the ego) give the MLP directly; at γ 0.95 the graph agents kept a median minimum
+#: headway of 0.46 s where the kinematics agent kept 1.9 s, and most of their crashes were into
+#: the vehicle ahead.
+RL_AGENTS.update(
+    {
+        f"{name}-50k-g95rv": {**RL_AGENTS[f"{name}-50k-g95"], "relative_velocity": True}
+        for name in ("dqn-graph", "dqn-pred")
     }
 )
 #: The collision-cost lever: a crash costs the learner about what it costs the evaluation. Over
@@ -498,10 +522,14 @@ def training_seed_of(name: str) -> tuple[str, int | None]:
     return name, None
 
 
-def policy_kwargs(obs: str, features_dim: int = 128, hidden: int = 64) -> dict[str, Any]:
+def policy_kwargs(
+    obs: str, features_dim: int = 128, hidden: int = 64, relative_velocity: bool = False
+) -> dict[str, Any]:
     """SB3 ``policy_kwargs`` selecting the features extractor for an observation kind.
 
     Every size is stated, defaults included, so the agent's recipe records all of them.
+    ``relative_velocity`` (graph kinds; :attr:`TrainAgentConfig.relative_velocity`) is stated
+    only when on, so the recipes recorded before it existed read the same.
     """
     # imported here: the run config (and the CLI that reads it) needs neither torch nor SB3
     from agents.extractors import GraphPredictionExtractor, KinematicsExtractor
@@ -509,16 +537,26 @@ def policy_kwargs(obs: str, features_dim: int = 128, hidden: int = 64) -> dict[s
     if obs not in OBS_KINDS:
         raise ValueError(f"obs must be one of {OBS_KINDS}; got {obs!r}")
     if obs == "kinematics":
+        if relative_velocity:
+            raise ValueError("relative_velocity is a graph kinds' setting; got obs 'kinematics'")
         return {"features_extractor_class": KinematicsExtractor, "net_arch": [256, 256]}
+    extractor: dict[str, Any] = {
+        "features_dim": features_dim,
+        "hidden": hidden,
+        "use_predictions": obs == "graph+predictions",
+    }
+    if relative_velocity:
+        extractor["relative_velocity"] = True
     return {
         "features_extractor_class": GraphPredictionExtractor,
-        "features_extractor_kwargs": {
-            "features_dim": features_dim,
-            "hidden": hidden,
-            "use_predictions": obs == "graph+predictions",
-        },
+        "features_extractor_kwargs": extractor,
         "net_arch": [128, 128],
     }
+
+
+def run_policy_kwargs(config: TrainAgentConfig) -> dict[str, Any]:
+    """:func:`policy_kwargs` of a run's recipe."""
+    return policy_kwargs(config.obs, relative_velocity=config.relative_velocity)
 
 
 #: The algorithm arguments of each algorithm besides ``learning_rate`` and ``gamma``.
@@ -609,11 +647,11 @@ def model_class(config: TrainAgentConfig) -> type:
     return algo_class(config.algo, config.double_q)
 
 
-def describe_policy_kwargs(obs: str) -> dict[str, Any]:
-    """:func:`policy_kwargs` as data (classes by name)."""
+def describe_policy_kwargs(config: TrainAgentConfig) -> dict[str, Any]:
+    """:func:`run_policy_kwargs` as data (classes by name)."""
     return {
         key: value.__name__ if isinstance(value, type) else value
-        for key, value in policy_kwargs(obs).items()
+        for key, value in run_policy_kwargs(config).items()
     }
 
 
@@ -654,7 +692,7 @@ def algorithm_arguments(config: TrainAgentConfig, **given: Any) -> dict[str, Any
     cls = model_class(config)
     passed = {
         "policy": "MultiInputPolicy",
-        "policy_kwargs": policy_kwargs(config.obs),
+        "policy_kwargs": run_policy_kwargs(config),
         "seed": config.seed,
         "device": config.device,
         "verbose": 0,
@@ -663,7 +701,7 @@ def algorithm_arguments(config: TrainAgentConfig, **given: Any) -> dict[str, Any
     }
     algorithm = {**_signature_defaults(cls.__init__), **passed}
     policy_class = cls.policy_aliases["MultiInputPolicy"]
-    policy = {**_signature_defaults(policy_class.__init__), **policy_kwargs(config.obs)}
+    policy = {**_signature_defaults(policy_class.__init__), **run_policy_kwargs(config)}
     algorithm, policy = (
         {k: v for k, v in arguments.items() if v is not inspect.Parameter.empty}
         for arguments in (algorithm, policy)

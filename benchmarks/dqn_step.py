@@ -24,7 +24,7 @@ import torch
 
 from agents.agent_files import _SpacesEnv
 from agents.rl import SHIPPED_AGENTS, SB3Agent
-from agents.rl_config import algorithm_kwargs, model_class, policy_kwargs, rl_agent_config
+from agents.rl_config import algorithm_kwargs, model_class, rl_agent_config, run_policy_kwargs
 
 AGENTS = ("dqn-graph-50k", "dqn-graph-50k-st")
 OUT = Path(__file__).resolve().parent / "results" / "rl" / "dqn_step.json"
@@ -36,7 +36,7 @@ def _model(name: str, observation_space, action_space):
     model = model_class(config)(
         "MultiInputPolicy",
         _SpacesEnv(observation_space, action_space),
-        policy_kwargs=policy_kwargs(config.obs),
+        policy_kwargs=run_policy_kwargs(config),
         seed=0,
         **arguments,
     )

@@ -64,7 +64,8 @@ COMPARISONS = (
 #: those of the stabilised learner (agents.rl_config.STABLE_LEARNER: Double DQN, a Polyak target,
 #: a decaying learning rate; the final model), "-50k-stv" the same runs' snapshot chosen on
 #: validation episodes, "-50k-g95v" likewise for the γ 0.95 runs, "-50k-g95r10" the γ 0.95 recipe
-#: with the training reward's speed term paid from 10 m/s (agents.rl_config.SPEED_BAND). Every
+#: with the training reward's speed term paid from 10 m/s (agents.rl_config.SPEED_BAND),
+#: "-50k-g95rv" the γ 0.95 graph kinds with the closing speed in their extractor's input. Every
 #: comparison is made within a variant; across variants, each kind against itself changed one
 #: step (:data:`VARIANT_STEPS`).
 VARIANTS = (
@@ -76,6 +77,7 @@ VARIANTS = (
     "-50k-stv",
     "-50k-g95v",
     "-50k-g95r10",
+    "-50k-g95rv",
 )
 #: (from, to): trained longer; then at a longer discount horizon, with a collision cost, or with
 #: the stabilised learner; then its validated snapshot instead of its final model (and the two
@@ -89,6 +91,7 @@ VARIANT_STEPS = (
     ("-50k", "-50k-stv"),
     ("-50k-g95", "-50k-g95v"),
     ("-50k-g95", "-50k-g95r10"),
+    ("-50k-g95", "-50k-g95rv"),
 )
 #: (base, other) across variants and kinds at once, where the question needs it: the goal's
 #: "beats dqn-kinematics" for the agents of a variant without a kinematics agent of its own,
@@ -109,6 +112,8 @@ CROSS_VARIANT = (
     ("dqn-kinematics-50k-g95", "dqn-graph-50k-g95v"),
     ("dqn-kinematics-50k-g95", "dqn-pred-50k-g95r10"),
     ("dqn-kinematics-50k-g95", "dqn-graph-50k-g95r10"),
+    ("dqn-kinematics-50k-g95", "dqn-pred-50k-g95rv"),
+    ("dqn-kinematics-50k-g95", "dqn-graph-50k-g95rv"),
 )
 
 
