@@ -48,6 +48,16 @@ from scalenet_sim.evaluation.stats import bootstrap_mean_ci
 from scalenet_sim.evaluation.store import read_episodes
 
 METRICS = ("collided", "near_misses_per_km", "mean_speed", "min_ttc", "episode_return")
+#: How the agents crash and drive (:func:`markdown`'s anatomy table): the collision rate split by
+#: where the ego was hit (front: into the vehicle ahead; its rear and side are the others), the
+#: minimum time headway before any collision, and lane changes per km.
+ANATOMY = (
+    "collision_front",
+    "collision_side",
+    "collision_rear",
+    "min_headway",
+    "lane_changes_per_km",
+)
 #: (base, other): other − base. graph vs kinematics: the representation; pred vs graph: the
 #: predictions; oracle and cv predictions against scalenet's.
 COMPARISONS = (
@@ -162,7 +172,12 @@ def _finite(values: list[float]) -> list[float]:
 
 #: The range of each bounded metric: a t-interval of a rate is clipped to it, that of a
 #: difference of rates to its span (with 2–3 seeds the raw half-width can exceed the range).
-BOUNDS = {"collided": (0.0, 1.0)}
+BOUNDS = {
+    "collided": (0.0, 1.0),
+    "collision_front": (0.0, 1.0),
+    "collision_side": (0.0, 1.0),
+    "collision_rear": (0.0, 1.0),
+}
 
 
 def _clip(entry: dict, low: float, high: float) -> dict:
@@ -259,8 +274,8 @@ def per_seed(rows: list[dict]) -> dict:
         kind, seed = training_seed_of(row["agent"])
         if seed is None:
             continue
-        for metric in METRICS:
-            cells[(kind, row["env"], row["density"])][seed][metric].append(float(row[metric]))
+        for metric in METRICS + ANATOMY:
+            cells[(kind, row["env"], row["density"])][seed][metric].append(_number(row.get(metric)))
     return {
         key: {
             seed: {
@@ -352,7 +367,10 @@ def ablation(rows: list[dict], drop_crashed_at_start: bool = True) -> dict:
                 continue
             cell["kinds"][kind] = {
                 "seeds": {str(s): v for s, v in sorted(by_seed.items())},
-                **{m: seed_ci([v[m] for v in by_seed.values()], BOUNDS.get(m)) for m in METRICS},
+                **{
+                    m: seed_ci([v[m] for v in by_seed.values()], BOUNDS.get(m))
+                    for m in METRICS + ANATOMY
+                },
             }
         for base, other in comparisons(cell["kinds"]):
             entry: dict = {"base": base, "other": other}
@@ -470,6 +488,26 @@ def markdown(result: dict) -> str:
                 f"| {cell['env']} | {cell['density']} | {kind} | {k['collided']['n_seeds']} | "
                 f"{'/'.join(map(str, episodes))} | {_fmt(k['collided'])} | "
                 f"{_fmt(k['near_misses_per_km'])} | {_fmt(k['mean_speed'])} |"
+            )
+    lines += [
+        "",
+        "How each kind crashes and drives (mean over training seeds of the per-seed value, "
+        "t-CI over seeds): the collision rate into the vehicle ahead (front) and on the ego's "
+        "side (hits from behind are in the JSON), the minimum time headway to the leader before "
+        "any collision [s], lane changes per km.",
+        "",
+        "| env | density | agent | front collisions | side collisions | min headway [s] "
+        "| lane changes [1/km] |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for cell in result["cells"]:
+        for kind, k in cell["kinds"].items():
+            if "collision_front" not in k:
+                continue
+            lines.append(
+                f"| {cell['env']} | {cell['density']} | {kind} | {_fmt(k['collision_front'])} | "
+                f"{_fmt(k['collision_side'])} | {_fmt(k['min_headway'])} | "
+                f"{_fmt(k['lane_changes_per_km'], 1)} |"
             )
     lines += [
         "",
