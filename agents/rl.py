@@ -344,7 +344,10 @@ def _write_curve(out: Path, rows: list[dict[str, float]]) -> None:
         writer = csv.DictWriter(handle, CURVE_COLUMNS, extrasaction="ignore")
         writer.writeheader()
         for row in rows:
-            writer.writerow({k: round(row[k], 6) for k in CURVE_COLUMNS})
+            # steps is a count: written as one (a resumed run reads the file back as floats)
+            writer.writerow(
+                {k: int(row[k]) if k == "steps" else round(row[k], 6) for k in CURVE_COLUMNS}
+            )
     os.replace(tmp, out / CURVE_FILE)
 
 

@@ -374,6 +374,9 @@ def test_sb3_training_resumes_from_its_checkpoint(tmp_path, monkeypatch) -> None
     assert recipe["timesteps"] == 192  # went on from 96, not from zero
     curve = training_curve(tmp_path / "a")
     assert list(curve["eval_steps"]) == [48, 96, 144, 192]  # earlier evaluations kept
+    # the resumed run rewrote curve.csv from its floats; the step counts stay integers
+    lines = (tmp_path / "a" / "curve.csv").read_text().splitlines()
+    assert [line.split(",")[0] for line in lines] == ["steps", "48", "96", "144", "192"]
     # a run stopped early is finalised from its checkpoint
     train_agent(config, tmp_path / "b", progress=False, vec_env="dummy")
     for name in ("policy.safetensors", "config.json"):
