@@ -299,7 +299,12 @@ def speed_range_of(value: Any) -> tuple[float, float]:
         raise ValueError(f"a reward speed range is two numbers (low, high) in m/s; got {value!r}")
     low, high = float(value[0]), float(value[1])
     if not (math.isfinite(low) and math.isfinite(high)) or low >= high:
-        raise ValueError(f"a reward speed range needs finite low < high [m/s]; got {value!r}")
+        hint = (
+            " (on the command line a single value V means V,V: give both ends, LOW,HIGH)"
+            if low == high
+            else ""
+        )
+        raise ValueError(f"a reward speed range needs finite low < high [m/s]; got {value!r}{hint}")
     return low, high
 
 

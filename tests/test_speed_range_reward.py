@@ -94,6 +94,8 @@ def test_a_bad_band_is_refused_with_what_was_expected() -> None:
         with pytest.raises(ValueError, match="reward speed range"):
             TrainAgentConfig(reward_speed_range=bad)
     assert TrainAgentConfig(reward_speed_range=[10, 30]).reward_speed_range == (10.0, 30.0)
+    with pytest.raises(ValueError, match="a single value V means V,V"):
+        TrainAgentConfig(reward_speed_range=(20, 20))
     assert TrainAgentConfig().reward_speed_range is None
     with pytest.raises(KeyError, match="no reward_speed_range"):
         reward_with_speed_range(type("Bare", (), {"config": {}})(), (10, 30), 0)
