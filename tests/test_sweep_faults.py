@@ -195,6 +195,21 @@ def test_workers_exit_within_seconds_of_a_kill_9_of_the_sweep(tmp_path: Path) ->
             os.killpg(process.pid, signal.SIGKILL)
 
 
+def test_a_local_ray_starts_its_workers_at_the_sweep_priority(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import scalenet_sim.evaluation.runner as runner
+
+    monkeypatch.delenv(runner.RAY_NICENESS_ENV, raising=False)
+    with runner._workers_at_our_priority():
+        assert os.environ[runner.RAY_NICENESS_ENV] == str(os.nice(0))
+    assert runner.RAY_NICENESS_ENV not in os.environ
+    monkeypatch.setenv(runner.RAY_NICENESS_ENV, "10")  # the user's choice is kept
+    with runner._workers_at_our_priority():
+        assert os.environ[runner.RAY_NICENESS_ENV] == "10"
+    assert os.environ[runner.RAY_NICENESS_ENV] == "10"
+
+
 @pytest.mark.slow
 def test_ray_tasks_that_die_or_hang_become_failed_rows(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
@@ -204,9 +219,10 @@ def test_ray_tasks_that_die_or_hang_become_failed_rows(
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join(p for p in path if p))
     import scalenet_sim.evaluation.runner as runner
 
-    # The shipped allowance for a Ray worker to start (60 s): with 30 s, a loaded machine (a sweep
-    # running beside the test suite) started no worker in time and every task timed out.
-    assert runner.RAY_STARTUP_S == 60.0  # the hang is cut after 15 + 60 s
+    # A task's timeout runs from its start, which it marks on the driver's clock actor: a loaded
+    # machine that is slow to start Ray workers (a sweep, two trainers beside the test suite) once
+    # timed out every task, the healthy one too, when the clock ran from submission.
+    assert runner.RAY_STARTUP_S == 300.0
     config = SweepConfig(
         envs=ENV,
         agents=("idle", "test_sweep_faults:OsExitAgent", "test_sweep_faults:HangAgent"),
@@ -217,13 +233,21 @@ def test_ray_tasks_that_die_or_hang_become_failed_rows(
     errors = _failed_by_agent(tmp_path / "ray")
     assert len(results.episodes) == 3 and results.failed == 2
     assert "Ray task failed" in errors["test_sweep_faults:OsExitAgent"]
-    assert "timed out" in errors["test_sweep_faults:HangAgent"]
+    assert "s after it started, over its timeout_s of 15 s" in errors["test_sweep_faults:HangAgent"]
     # --retry-failed on Ray: the two failed episodes run again (the faults are off now)
     monkeypatch.setenv("SWEEP_FAULTS_OFF", "1")
     again = run_sweep(
         config, out=tmp_path / "ray", workers=2, backend="ray", progress=False, retry_failed=True
     )
     assert again.ran == 2 and again.failed == 0 and len(again.episodes) == 3
+    # a task no worker starts within RAY_STARTUP_S of its submission fails, and says so
+    monkeypatch.setattr(runner, "RAY_STARTUP_S", 0.2)
+    late = run_sweep(config, out=tmp_path / "late", workers=2, backend="ray", progress=False)
+    assert late.failed == 3
+    assert {e for e in _failed_by_agent(tmp_path / "late").values()} == {
+        "no Ray worker started the episode within 0.2 s of its submission; its Ray task was "
+        "cancelled"
+    }
 
 
 # ---------------------------------------------------------------------- damaged rows

@@ -291,12 +291,74 @@ def _init_worker() -> None:
     import scalenet_sim  # noqa: F401  (registers the envs)
 
 
-#: [s] added to a Ray task's ``timeout_s``: its clock starts at submission, before its worker runs.
-RAY_STARTUP_S = 60.0
+#: [s] how long a Ray task may wait for a worker to start it (spawning the worker, importing
+#: torch and highway-env, unpickling the task) before it becomes a failed row. Its ``timeout_s``
+#: runs from the moment it started, so a loaded machine that is slow to start workers does not
+#: turn healthy episodes into timeouts.
+RAY_STARTUP_S = 300.0
+#: [s] how often the driver asks which of its Ray tasks have started.
+RAY_POLL_S = 0.5
 
 
-def _ray_limit(task: EpisodeTask) -> float:
-    return float(task.timeout_s or 0.0) + RAY_STARTUP_S
+#: Ray's setting of its workers' niceness (Ray starts them at 15, below every other process).
+RAY_NICENESS_ENV = "RAY_worker_niceness"
+
+
+@contextlib.contextmanager
+def _workers_at_our_priority() -> Any:
+    """While a local Ray instance starts: its workers get this process's niceness.
+
+    Ray runs its workers at niceness 15 so that they yield to its own services. A sweep's
+    workers *are* the job: at 15, beside two ordinary processes on a 2-core machine, a worker
+    took ≈ 50 s to start and a 2 s episode ≈ 28 s (measured; at 0: 3 s and 2 s). The local pool
+    runs at this process's priority, and now so does Ray. A value the user set is kept.
+    """
+    if RAY_NICENESS_ENV in os.environ:
+        yield
+        return
+    os.environ[RAY_NICENESS_ENV] = str(os.nice(0))
+    try:
+        yield
+    finally:
+        os.environ.pop(RAY_NICENESS_ENV, None)
+
+
+class _StartClock:
+    """Which Ray tasks have begun: each marks itself, first thing on its worker (a Ray actor)."""
+
+    def __init__(self) -> None:
+        self._started: set[int] = set()
+
+    def mark(self, key: int) -> None:
+        self._started.add(key)
+
+    def started(self) -> list[int]:
+        return sorted(self._started)
+
+
+def _ray_episode(task: EpisodeTask, clock: Any, key: int) -> EpisodeOutcome:
+    """:func:`run_episode` as a Ray task: the worker's imports, then tell ``clock`` it started.
+
+    The imports (torch, highway-env, the agents: most of a fresh worker's start-up) come before
+    the mark, as in the local pool's initializer, so they count against :data:`RAY_STARTUP_S`,
+    not against the episode's ``timeout_s``.
+    """
+    _init_worker()
+    clock.mark.remote(key)
+    return run_episode(task)
+
+
+@dataclass
+class _RayTask:
+    task: EpisodeTask
+    key: int
+    submitted: float  # [s] time.monotonic() on the driver
+    started: float | None = None  # when the driver first saw its start mark
+
+    def deadline(self) -> float:
+        if self.started is None:
+            return self.submitted + RAY_STARTUP_S
+        return self.started + float(self.task.timeout_s or 0.0)
 
 
 def _run_ray(
@@ -309,8 +371,11 @@ def _run_ray(
 
     A task that fails, dies or runs past its limit (then cancelled with ``force=True``, which
     kills its worker) becomes a failed outcome. Ray does not say when a task starts running, so
-    its clock starts when it is submitted and the limit is ``timeout_s`` plus
-    :data:`RAY_STARTUP_S` for a worker to start (spawning and importing torch and highway-env).
+    each task marks itself on a small actor (:class:`_StartClock`) as it starts, and the driver
+    polls it every :data:`RAY_POLL_S`: a task's ``timeout_s`` runs from the moment the driver
+    sees its mark (a little after it started: never shorter than ``timeout_s``). A task with a
+    ``timeout_s`` that no worker has started :data:`RAY_STARTUP_S` after its submission fails
+    too. Tasks without a ``timeout_s`` run as long as they take.
     """
     try:
         import ray
@@ -323,45 +388,81 @@ def _run_ray(
             options["address"] = address
         else:
             options["num_cpus"] = workers
-        ray.init(**options)
-    remote = ray.remote(num_cpus=1, max_retries=0)(run_episode)
+        if address:
+            ray.init(**options)  # a cluster's workers run as that cluster was started
+        else:
+            with _workers_at_our_priority():
+                ray.init(**options)
+    clock = ray.remote(num_cpus=0)(_StartClock).remote()
+    remote = ray.remote(num_cpus=1, max_retries=0)(_ray_episode)
     queue = list(reversed(tasks))
-    running: dict[Any, tuple[EpisodeTask, float]] = {}
+    running: dict[Any, _RayTask] = {}
+    asked: Any = None  # the clock's answer in flight
     try:
         while queue or running:
             while queue and len(running) < workers:
                 task = queue.pop()
-                running[remote.remote(task)] = (task, time.monotonic())
-            deadlines = [s + _ray_limit(t) for t, s in running.values() if t.timeout_s]
-            wait_s = max(0.0, min(deadlines) - time.monotonic()) if deadlines else None
+                key = len(tasks) - len(queue) - 1
+                running[remote.remote(task, clock, key)] = _RayTask(task, key, time.monotonic())
+            timed = [r for r in running.values() if r.task.timeout_s]
+            waiting = [r for r in timed if r.started is None]
+            if waiting:
+                if asked is None:
+                    asked = clock.started.remote()
+                ready, _ = ray.wait([asked], timeout=0)
+                if ready:
+                    try:
+                        seen = set(ray.get(asked))
+                    except ray.exceptions.RayError:  # the clock died: the startup limit holds
+                        seen = set()
+                    now = time.monotonic()
+                    for r in waiting:
+                        if r.key in seen:
+                            r.started = now
+                    asked = None
+            wait_s = None
+            if timed:
+                wait_s = max(0.0, min(r.deadline() for r in timed) - time.monotonic())
+                if any(r.started is None for r in timed):
+                    wait_s = min(wait_s, RAY_POLL_S)
             done, _ = ray.wait(list(running), num_returns=1, timeout=wait_s)
             for ref in done:
-                task, started = running.pop(ref)
+                entry = running.pop(ref)
                 try:
                     outcome = ray.get(ref)
                 except ray.exceptions.RayError as error:
                     outcome = failed_outcome(
-                        task, f"the Ray task failed: {error}", time.monotonic() - started
+                        entry.task,
+                        f"the Ray task failed: {error}",
+                        time.monotonic() - entry.submitted,
                     )
                 handle(outcome)
             now = time.monotonic()
-            for ref, (task, started) in list(running.items()):
-                if task.timeout_s and now - started >= _ray_limit(task):
-                    ray.cancel(ref, force=True)
-                    del running[ref]
-                    handle(
-                        failed_outcome(
-                            task,
-                            f"the episode timed out: {now - started:.0f} s after it was "
-                            f"submitted, over its timeout_s of {task.timeout_s:g} s + "
-                            f"{RAY_STARTUP_S:g} s for a Ray worker to start; its Ray task was "
-                            "cancelled",
-                            now - started,
-                        )
+            for ref, entry in list(running.items()):
+                if not entry.task.timeout_s or now < entry.deadline():
+                    continue
+                ray.cancel(ref, force=True)
+                del running[ref]
+                if entry.started is None:
+                    why = (
+                        f"no Ray worker started the episode within {RAY_STARTUP_S:g} s of its "
+                        "submission"
                     )
+                else:
+                    why = (
+                        f"the episode timed out: {now - entry.started:.0f} s after it started, "
+                        f"over its timeout_s of {entry.task.timeout_s:g} s"
+                    )
+                handle(
+                    failed_outcome(
+                        entry.task, f"{why}; its Ray task was cancelled", now - entry.submitted
+                    )
+                )
     finally:
         for ref in running:
             ray.cancel(ref, force=True)
+        with contextlib.suppress(Exception):  # on a cluster the actor would outlive the sweep
+            ray.kill(clock)
         if started_here:
             ray.shutdown()
 
