@@ -309,9 +309,9 @@ def _workers_at_our_priority() -> Any:
     """While a local Ray instance starts: its workers get this process's niceness.
 
     Ray runs its workers at niceness 15 so that they yield to its own services. A sweep's
-    workers *are* the job: at 15, beside two ordinary processes on a 2-core machine, a worker
-    took ≈ 50 s to start and a 2 s episode ≈ 28 s (measured; at 0: 3 s and 2 s). The local pool
-    runs at this process's priority, and now so does Ray. A value the user set is kept.
+    workers *are* the job: at 15, beside two ordinary processes on a 2-core machine, they barely
+    ran, and healthy episodes timed out. The local pool runs at this process's priority, and
+    now so does Ray. A value the user set is kept.
     """
     if RAY_NICENESS_ENV in os.environ:
         yield
