@@ -14,7 +14,13 @@ slots 1..M and blind to empty slots. With ``relative_velocity`` each slot's inpu
 velocity relative to the ego's (the closing speed): SCALE-Net's nodes carry every vehicle's own
 velocity and its edges only |differences| (eqs. 2–4, unsigned), and the ego's edge row is its
 own diagonal, so without it the signed closing speed that Kinematics' relative rows hand the MLP
-exists nowhere before the read-out.
+exists nowhere before the read-out. With ``leader_readout`` the read-out also holds the vehicle
+ahead in the ego's lane — the nearest present slot with x > 0 and |y| < half a lane width, its
+input row (gap, lateral offset, velocities, and its predicted motion where predictions are read)
+and its embedding after the message step, with a flag for "no leader" — the one neighbour a
+car-follower's braking depends on, which attention and max pooling over every slot (behind and
+beside too) must otherwise single out by themselves. Kinematics' MLP reads its nearest vehicle
+ahead at a fixed row.
 """
 
 from __future__ import annotations
@@ -32,6 +38,7 @@ __all__ = ["GraphPredictionExtractor", "KinematicsExtractor"]
 
 _POSITION_SCALE = 50.0  # [m] the sensing radius
 _SPEED_SCALE = 30.0  # [m/s]
+_LANE_HALF_WIDTH = 2.0  # [m] half of highway-env's lane width (StraightLane.DEFAULT_WIDTH, 4 m)
 
 
 class KinematicsExtractor(BaseFeaturesExtractor):
@@ -56,6 +63,8 @@ class GraphPredictionExtractor(BaseFeaturesExtractor):
         use_predictions: read ``predictions`` / ``prediction_mask`` (``graph+predictions``).
         relative_velocity: every slot's input also holds (vx, vy) minus the ego's, scaled like
             the velocities (zero for the ego itself).
+        leader_readout: the read-out also holds the vehicle ahead in the ego's lane (its input
+            row, its embedding and a presence flag; zeros and flag 0 when there is none).
     """
 
     def __init__(
@@ -65,6 +74,7 @@ class GraphPredictionExtractor(BaseFeaturesExtractor):
         hidden: int = 64,
         use_predictions: bool = True,
         relative_velocity: bool = False,
+        leader_readout: bool = False,
     ) -> None:
         super().__init__(observation_space, features_dim)
         for key in (spec.NODES, spec.EDGES, spec.NODE_MASK, spec.PREDICTIONS, spec.PREDICTION_MASK):
@@ -75,6 +85,7 @@ class GraphPredictionExtractor(BaseFeaturesExtractor):
                 )
         self.use_predictions = use_predictions
         self.relative_velocity = relative_velocity
+        self.leader_readout = leader_readout
         self.slots = observation_space[spec.NODES].shape[0]
         self.future_steps = observation_space[spec.PREDICTIONS].shape[1]
         self.channels = observation_space[spec.EDGES].shape[-1]
@@ -88,7 +99,9 @@ class GraphPredictionExtractor(BaseFeaturesExtractor):
         self.query = nn.Linear(hidden, hidden)
         self.key = nn.Linear(hidden, hidden)
         self.value = nn.Linear(hidden, hidden)
-        self.head = nn.Sequential(nn.Linear(3 * hidden, features_dim), nn.ReLU())
+        self.input_width = width
+        readout = 3 * hidden + ((width + hidden + 1) if leader_readout else 0)
+        self.head = nn.Sequential(nn.Linear(readout, features_dim), nn.ReLU())
 
     def slot_inputs(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         """Per-slot input features ``[B, M+1, width]`` (scaled; zero for empty slots)."""
@@ -115,10 +128,25 @@ class GraphPredictionExtractor(BaseFeaturesExtractor):
         mask = obs[spec.NODE_MASK].float()[..., None]
         return torch.cat(parts, -1) * mask
 
+    @staticmethod
+    def leader(obs: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """The slot of the vehicle ahead in the ego's lane, ``([B] index into 1..M, [B] bool)``.
+
+        The nearest present slot with x > 0 and |y| < half a lane width (ego frame now); the
+        index is 0 (the first non-ego slot) and the flag False where there is none.
+        """
+        nodes = obs[spec.NODES].float()[:, 1:]
+        present = obs[spec.NODE_MASK][:, 1:] > 0
+        ahead = present & (nodes[..., 0] > 0) & (nodes[..., 1].abs() < _LANE_HALF_WIDTH)
+        gap = torch.where(ahead, nodes[..., 0], torch.full_like(nodes[..., 0], float("inf")))
+        has = ahead.any(-1)
+        return torch.where(has, gap.argmin(-1), torch.zeros_like(has, dtype=torch.long)), has
+
     def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         """Features ``[B, features_dim]``: embed, one edge-channel message step, pool."""
         mask = obs[spec.NODE_MASK].float()  # [B, M+1]
-        h = self.encoder(self.slot_inputs(obs)) * mask[..., None]
+        inputs = self.slot_inputs(obs)
+        h = self.encoder(inputs) * mask[..., None]
         edges = obs[spec.EDGES].float() * mask[:, :, None, None] * mask[:, None, :, None]
         # one message per edge channel: Σ_j E_ij^k h_j, k = 1 … K
         messages = torch.einsum("bijk,bjh->bikh", edges, h).flatten(2)
@@ -132,4 +160,10 @@ class GraphPredictionExtractor(BaseFeaturesExtractor):
         attended = torch.einsum("bm,bmh->bh", weights, self.value(others))
         pooled = others.masked_fill(~present[..., None], float("-inf")).amax(1)
         pooled = torch.where(present.any(-1, keepdim=True), pooled, torch.zeros_like(pooled))
-        return self.head(torch.cat([ego, attended, pooled], -1))
+        parts = [ego, attended, pooled]
+        if self.leader_readout:
+            index, has = self.leader(obs)
+            rows = torch.arange(index.shape[0], device=index.device)
+            flag = has.float()[:, None]
+            parts += [inputs[:, 1:][rows, index] * flag, others[rows, index] * flag, flag]
+        return self.head(torch.cat(parts, -1))

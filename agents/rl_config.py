@@ -142,6 +142,11 @@ class TrainAgentConfig:
     """Graph kinds only: every slot's input to the features extractor also holds its velocity
     minus the ego's, the signed closing speed (:class:`agents.extractors.GraphPredictionExtractor`).
     Kinematics' rows are relative to the ego already; off: the graph's own velocities only."""
+    leader_readout: bool = False
+    """Graph kinds only: the features extractor's read-out also holds the vehicle ahead in the
+    ego's lane (its input row, its embedding, a presence flag; :class:`agents.extractors.
+    GraphPredictionExtractor`), which Kinematics' MLP reads at a fixed row; off: attention and
+    max pooling over every slot only."""
     device: str = "cpu"
     """Torch device of the policy: ``cpu`` or ``cuda``."""
     env_id: str = DEFAULT_ENV_ID
@@ -167,7 +172,12 @@ class TrainAgentConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be a positive integer; got {value!r}")
-        for name in ("batched_prediction", "skip_inner_observation", "relative_velocity"):
+        for name in (
+            "batched_prediction",
+            "skip_inner_observation",
+            "relative_velocity",
+            "leader_readout",
+        ):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be True or False; got {getattr(self, name)!r}")
         if isinstance(self.eval_seed, bool) or not isinstance(self.eval_seed, int):
@@ -184,6 +194,12 @@ class TrainAgentConfig:
             raise ValueError(
                 "relative_velocity is a setting of the graph kinds' features extractor; the "
                 "kinematics observation is relative to the ego already (got obs 'kinematics')"
+            )
+        if self.leader_readout and self.obs == "kinematics":
+            raise ValueError(
+                "leader_readout is a setting of the graph kinds' features extractor; the "
+                "kinematics MLP reads the vehicle ahead at a fixed row already (got obs "
+                "'kinematics')"
             )
         self._check_learner()
         redraws = self.warmup_redraws
@@ -354,6 +370,7 @@ LEGACY_FIELDS: dict[str, Any] = {
     "collision_penalty": 0.0,
     "reward_speed_range": None,
     "relative_velocity": False,
+    "leader_readout": False,
     "learning_rate_final": None,
     "double_q": False,
     "target_update_interval": None,
@@ -433,6 +450,20 @@ RL_AGENTS.update(
 RL_AGENTS.update(
     {
         f"{name}-50k-g95rv": {**RL_AGENTS[f"{name}-50k-g95"], "relative_velocity": True}
+        for name in ("dqn-graph", "dqn-pred")
+    }
+)
+#: The leader lever (``-50k-g95rl``): the closing-speed recipe with the vehicle ahead in the
+#: ego's lane in the read-out (``leader_readout``). With the closing speed in every slot's input
+#: the graph agents still crashed into the vehicle ahead (front collisions 0.18–0.21 where the
+#: kinematics agent had 0.01; minimum headway 0.09 s for dqn-graph-50k-g95rv): attention and max
+#: pooling over sixteen slots, behind and beside included, must single out the one neighbour a
+#: car-follower's braking depends on, which Kinematics' MLP reads at a fixed row. With
+#: predictions, the leader's predicted motion (a braking wave's deceleration) reaches the Q head
+#: directly.
+RL_AGENTS.update(
+    {
+        f"{name}-50k-g95rl": {**RL_AGENTS[f"{name}-50k-g95rv"], "leader_readout": True}
         for name in ("dqn-graph", "dqn-pred")
     }
 )
@@ -528,13 +559,17 @@ def training_seed_of(name: str) -> tuple[str, int | None]:
 
 
 def policy_kwargs(
-    obs: str, features_dim: int = 128, hidden: int = 64, relative_velocity: bool = False
+    obs: str,
+    features_dim: int = 128,
+    hidden: int = 64,
+    relative_velocity: bool = False,
+    leader_readout: bool = False,
 ) -> dict[str, Any]:
     """SB3 ``policy_kwargs`` selecting the features extractor for an observation kind.
 
     Every size is stated, defaults included, so the agent's recipe records all of them.
-    ``relative_velocity`` (graph kinds; :attr:`TrainAgentConfig.relative_velocity`) is stated
-    only when on, so the recipes recorded before it existed read the same.
+    ``relative_velocity`` and ``leader_readout`` (graph kinds; :class:`TrainAgentConfig`'s
+    fields) are stated only when on, so the recipes recorded before they existed read the same.
     """
     # imported here: the run config (and the CLI that reads it) needs neither torch nor SB3
     from agents.extractors import GraphPredictionExtractor, KinematicsExtractor
@@ -542,8 +577,12 @@ def policy_kwargs(
     if obs not in OBS_KINDS:
         raise ValueError(f"obs must be one of {OBS_KINDS}; got {obs!r}")
     if obs == "kinematics":
-        if relative_velocity:
-            raise ValueError("relative_velocity is a graph kinds' setting; got obs 'kinematics'")
+        for name, on in (
+            ("relative_velocity", relative_velocity),
+            ("leader_readout", leader_readout),
+        ):
+            if on:
+                raise ValueError(f"{name} is a graph kinds' setting; got obs 'kinematics'")
         return {"features_extractor_class": KinematicsExtractor, "net_arch": [256, 256]}
     extractor: dict[str, Any] = {
         "features_dim": features_dim,
@@ -552,6 +591,8 @@ def policy_kwargs(
     }
     if relative_velocity:
         extractor["relative_velocity"] = True
+    if leader_readout:
+        extractor["leader_readout"] = True
     return {
         "features_extractor_class": GraphPredictionExtractor,
         "features_extractor_kwargs": extractor,
@@ -561,7 +602,11 @@ def policy_kwargs(
 
 def run_policy_kwargs(config: TrainAgentConfig) -> dict[str, Any]:
     """:func:`policy_kwargs` of a run's recipe."""
-    return policy_kwargs(config.obs, relative_velocity=config.relative_velocity)
+    return policy_kwargs(
+        config.obs,
+        relative_velocity=config.relative_velocity,
+        leader_readout=config.leader_readout,
+    )
 
 
 #: The algorithm arguments of each algorithm besides ``learning_rate`` and ``gamma``.
