@@ -75,7 +75,8 @@ COMPARISONS = (
 #: a decaying learning rate; the final model), "-50k-stv" the same runs' snapshot chosen on
 #: validation episodes, "-50k-g95v" likewise for the γ 0.95 runs, "-50k-g95r10" the γ 0.95 recipe
 #: with the training reward's speed term paid from 10 m/s (agents.rl_config.SPEED_BAND),
-#: "-50k-g95rv" the γ 0.95 graph kinds with the closing speed in their extractor's input. Every
+#: "-50k-g95rv" the γ 0.95 graph kinds with the closing speed in their extractor's input,
+#: "-50k-g95rl" those with the vehicle ahead in the ego's lane in its read-out too. Every
 #: comparison is made within a variant; across variants, each kind against itself changed one
 #: step (:data:`VARIANT_STEPS`).
 VARIANTS = (
@@ -88,10 +89,12 @@ VARIANTS = (
     "-50k-g95v",
     "-50k-g95r10",
     "-50k-g95rv",
+    "-50k-g95rl",
 )
 #: (from, to): trained longer; then at a longer discount horizon, with a collision cost, or with
 #: the stabilised learner; then its validated snapshot instead of its final model (and the two
-#: together, against the plain recipe's final model); the γ 0.95 recipe with the speed band.
+#: together, against the plain recipe's final model); the γ 0.95 recipe with the speed band or
+#: the closing speed; the closing-speed recipe with the leader read-out.
 VARIANT_STEPS = (
     ("", "-50k"),
     ("-50k", "-50k-g95"),
@@ -102,6 +105,7 @@ VARIANT_STEPS = (
     ("-50k-g95", "-50k-g95v"),
     ("-50k-g95", "-50k-g95r10"),
     ("-50k-g95", "-50k-g95rv"),
+    ("-50k-g95rv", "-50k-g95rl"),
 )
 #: (base, other) across variants and kinds at once, where the question needs it: the goal's
 #: "beats dqn-kinematics" for the agents of a variant without a kinematics agent of its own,
@@ -124,6 +128,8 @@ CROSS_VARIANT = (
     ("dqn-kinematics-50k-g95", "dqn-graph-50k-g95r10"),
     ("dqn-kinematics-50k-g95", "dqn-pred-50k-g95rv"),
     ("dqn-kinematics-50k-g95", "dqn-graph-50k-g95rv"),
+    ("dqn-kinematics-50k-g95", "dqn-pred-50k-g95rl"),
+    ("dqn-kinematics-50k-g95", "dqn-graph-50k-g95rl"),
 )
 
 
