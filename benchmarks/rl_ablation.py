@@ -19,6 +19,11 @@ collision rate against its mean speed per density, the trade-off each run settle
 
     python benchmarks/rl_ablation.py benchmarks/results/study/rl --out benchmarks/results/rl
 
+One variant's 2–4 training seeds leave a t-interval with 1–3 degrees of freedom; the pooled
+table (:func:`pooled`) asks the same question across the recipes: each recipe's pair of final
+models at one training seed is a pair, and the pairs' differences are summarised over the pairs,
+over the recipes and by their signs.
+
 Episodes that began with the ego already crashed (a collision at 0.0 s, before any decision:
 warm-ups that crashed the ego in sweeps run before ``warmup_redraws``, alike for every agent;
 the same env, density, episode and seed) are left out for every agent (``dropped_episodes``
@@ -131,6 +136,25 @@ CROSS_VARIANT = (
     ("dqn-kinematics-50k-g95", "dqn-pred-50k-g95rl"),
     ("dqn-kinematics-50k-g95", "dqn-graph-50k-g95rl"),
 )
+
+#: The recipes :func:`pooled` pools: every 5·10⁴-step recipe whose agents are independent
+#: training runs, each its final model. Left out: the validated selections (``-50k-stv``,
+#: ``-50k-g95v`` re-use the runs of ``-50k-st`` and ``-50k-g95``: counting both would count one
+#: run twice) and the 2·10⁴-step agents (under the issue's 5·10⁴-step budget). Fixed before the
+#: third training seeds of ``-50k-g95rv`` and ``-50k-g95rl`` were swept.
+POOLED_RECIPES = (
+    "-50k",
+    "-50k-c12",
+    "-50k-st",
+    "-50k-g95",
+    "-50k-g95r10",
+    "-50k-g95rv",
+    "-50k-g95rl",
+)
+#: (base, other) pooled across :data:`POOLED_RECIPES`, each pair within one recipe: what
+#: predictions add to the graph, and the goal's "beats dqn-kinematics" (where a recipe has a
+#: kinematics agent of its own).
+POOLED_COMPARISONS = (("dqn-graph", "dqn-pred"), ("dqn-kinematics", "dqn-pred"))
 
 
 def split_variant(kind: str) -> tuple[str, str]:
@@ -402,6 +426,7 @@ def ablation(rows: list[dict], drop_crashed_at_start: bool = True) -> dict:
             cell["comparisons"].append(entry)
         result["cells"].append(cell)
     result["speed_adjusted"] = speed_adjusted(result)
+    result["pooled"] = pooled(result)
     return result
 
 
@@ -451,6 +476,89 @@ def speed_adjusted(result: dict) -> list[dict]:
                 ],
             }
         )
+    return out
+
+
+def _t_ci(values: list[float], low: float = -1.0, high: float = 1.0) -> dict:
+    """Mean and Student-t 95 % CI (clipped to ``[low, high]``); NaN interval below 2 values."""
+    entry = _clip(seed_ci(values), low, high)
+    return {"n": entry["n_seeds"], **{k: entry[k] for k in ("mean", "sd", "ci_low", "ci_high")}}
+
+
+def pooled(result: dict) -> list[dict]:
+    """``other − base`` of :data:`POOLED_COMPARISONS` pooled over :data:`POOLED_RECIPES`.
+
+    One variant's seeds are too few for a t-interval of use (2–4 seeds: 1–3 degrees of
+    freedom); pooling the recipes asks whether predictions help *across* the ways this project
+    trained the pair. The unit is a pair: the two kinds' final models of one recipe and one
+    training seed. Per cell, three summaries of the pairs' differences of collision rate:
+
+    - ``over_pairs``: mean and t-CI over the pairs (every pair exchangeable);
+    - ``over_recipes``: each recipe's mean difference first, then mean and t-CI over the
+      recipes — the recipe, not the seed, as the unit, for the spread between recipes;
+    - ``sign``: how many pairs the other kind collided less / more / as often, and the
+      two-sided sign-test p-value (ties dropped).
+
+    The same at equal speed (``equal_speed_*``): each seed's residual from the cell's speed line
+    (:func:`speed_adjusted`), so a pair's difference is its collision difference less the
+    line's slope times its speed difference. ``mean_speed``: the pairs' speed difference.
+    """
+    lines = {(a["env"], a["density"]): a for a in result.get("speed_adjusted", [])}
+    out = []
+    for cell in result["cells"]:
+        line = lines.get((cell["env"], cell["density"]))
+        for base, other in POOLED_COMPARISONS:
+            pairs = []
+            for recipe in POOLED_RECIPES:
+                a = cell["kinds"].get(base + recipe, {}).get("seeds", {})
+                b = cell["kinds"].get(other + recipe, {}).get("seeds", {})
+                for seed in sorted(set(a) & set(b), key=int):
+                    d_rate = b[seed]["collided"] - a[seed]["collided"]
+                    d_speed = b[seed]["mean_speed"] - a[seed]["mean_speed"]
+                    if not (math.isfinite(d_rate) and math.isfinite(d_speed)):
+                        continue
+                    pair = {
+                        "recipe": recipe,
+                        "seed": int(seed),
+                        "collided": float(d_rate),
+                        "mean_speed": float(d_speed),
+                    }
+                    if line is not None:
+                        pair["equal_speed"] = float(d_rate - line["per_m_s"] * d_speed)
+                    pairs.append(pair)
+            if not pairs:
+                continue
+            entry: dict = {
+                "env": cell["env"],
+                "density": cell["density"],
+                "base": base,
+                "other": other,
+                "recipes": sorted({p["recipe"] for p in pairs}, key=POOLED_RECIPES.index),
+                "pairs": pairs,
+            }
+            for key in ("collided", "equal_speed"):
+                if key not in pairs[0]:
+                    continue
+                prefix = "" if key == "collided" else "equal_speed_"
+                values = [p[key] for p in pairs]
+                by_recipe = [
+                    float(np.mean([p[key] for p in pairs if p["recipe"] == r]))
+                    for r in entry["recipes"]
+                ]
+                entry[prefix + "over_pairs"] = _t_ci(values)
+                entry[prefix + "over_recipes"] = _t_ci(by_recipe)
+                lower = sum(v < 0 for v in values)
+                higher = sum(v > 0 for v in values)
+                entry[prefix + "sign"] = {
+                    "lower": int(lower),
+                    "higher": int(higher),
+                    "tied": len(values) - lower - higher,
+                    "p": float(sps.binomtest(lower, lower + higher).pvalue)
+                    if lower + higher
+                    else math.nan,
+                }
+            entry["mean_speed"] = _t_ci([p["mean_speed"] for p in pairs], -math.inf, math.inf)
+            out.append(entry)
     return out
 
 
@@ -576,6 +684,38 @@ def markdown(result: dict) -> str:
         ]
         lines += [f"| {kind} | {_fmt(k, 3)} |" for kind, k in adjusted["kinds"].items()]
         lines += [f"| {c['other']} − {c['base']} | {_fmt(c, 3)} |" for c in adjusted["comparisons"]]
+    if result.get("pooled"):
+        lines += [
+            "",
+            "Pooled over the recipes (" + ", ".join(f"`{r}`" for r in POOLED_RECIPES) + "; "
+            "the final models of independent runs): other − base of one recipe and one training "
+            "seed is a pair; the mean difference of collision rate with its t-CI over the pairs, "
+            "and over the recipes (each recipe's mean first); the sign count (other lower / "
+            "higher / tied) with the two-sided sign test; the same at equal speed (the cells' "
+            "speed lines); the speed difference.",
+            "",
+            "| env | density | other − base | pairs (recipes) | collision rate, over pairs "
+            "| over recipes | lower/higher/tied, p | at equal speed, over pairs | over recipes "
+            "| lower/higher/tied, p | speed [m/s] |",
+            "|---|---|---|---|---|---|---|---|---|---|---|",
+        ]
+        for p in result["pooled"]:
+            cols = []
+            for prefix in ("", "equal_speed_"):
+                if prefix + "over_pairs" not in p:
+                    cols += ["–", "–", "–"]
+                    continue
+                sign = p[prefix + "sign"]
+                cols += [
+                    _fmt(p[prefix + "over_pairs"], 3),
+                    _fmt(p[prefix + "over_recipes"], 3),
+                    f"{sign['lower']}/{sign['higher']}/{sign['tied']}, {sign['p']:.3f}",
+                ]
+            lines.append(
+                f"| {p['env']} | {p['density']} | {p['other']} − {p['base']} | "
+                f"{len(p['pairs'])} ({len(p['recipes'])}) | " + " | ".join(cols) + " | "
+                f"{_fmt(p['mean_speed'])} |"
+            )
     fit = result.get("reward_tradeoff", {})
     if "per_collision" in fit:
         free = fit["collision_free"]

@@ -408,3 +408,66 @@ def test_a_variant_step_is_also_paired_by_training_seed(ablation) -> None:
         "| e | 2.5 | dqn-pred-50k-g95v − dqn-pred-50k-g95 | 1,2 | -0.500 [-0.500, -0.500] |"
         in table
     )
+
+
+def test_pooled_pairs_are_one_recipe_and_one_seed(ablation) -> None:
+    # two pooled recipes and a validated selection (not pooled: it re-uses its recipe's runs)
+    rows = _rows(
+        {
+            "dqn-graph-50k": [1, 1, 0, 0],
+            "dqn-pred-50k": [1, 0, 0, 0],  # seed 0: −0.25
+            "dqn-graph-50k-s1": [1, 1, 1, 0],
+            "dqn-pred-50k-s1": [1, 1, 1, 0],  # seed 1: 0
+            "dqn-graph-50k-g95rv": [1, 1, 1, 1],
+            "dqn-pred-50k-g95rv": [0, 0, 0, 0],  # seed 0: −1
+            "dqn-pred-50k-g95rv-s1": [0, 0, 0, 0],  # no graph twin: no pair
+            "dqn-graph-50k-g95v-s1": [1, 1, 1, 1],
+            "dqn-pred-50k-g95v-s1": [0, 0, 0, 0],  # not a pooled recipe
+            "dqn-kinematics-50k": [0, 0, 0, 0],
+        }
+    )
+    result = ablation.ablation(rows)
+    by = {(p["base"], p["other"]): p for p in result["pooled"]}
+    graph = by[("dqn-graph", "dqn-pred")]
+    assert [(p["recipe"], p["seed"]) for p in graph["pairs"]] == [
+        ("-50k", 0),
+        ("-50k", 1),
+        ("-50k-g95rv", 0),
+    ]
+    d = np.array([-0.25, 0.0, -1.0])
+    half = sps.t.ppf(0.975, 2) * d.std(ddof=1) / math.sqrt(3)
+    over = graph["over_pairs"]
+    assert over["n"] == 3 and over["mean"] == pytest.approx(d.mean())
+    assert over["ci_low"] == pytest.approx(max(-1.0, d.mean() - half))
+    assert over["ci_high"] == pytest.approx(d.mean() + half)
+    # over the recipes: −0.125 and −1, two values
+    recipes = graph["over_recipes"]
+    assert recipes["n"] == 2 and recipes["mean"] == pytest.approx((-0.125 - 1.0) / 2)
+    assert graph["sign"] == {"lower": 2, "higher": 0, "tied": 1, "p": pytest.approx(0.5)}
+    # the speeds of _rows do not depend on the agent: no speed difference, no line to fit
+    assert graph["mean_speed"]["mean"] == pytest.approx(0.0)
+    assert "equal_speed_over_pairs" not in graph
+    # kinematics: only the recipe that has one of its own
+    kin = by[("dqn-kinematics", "dqn-pred")]
+    assert [(p["recipe"], p["seed"]) for p in kin["pairs"]] == [("-50k", 0)]
+    assert kin["over_pairs"]["mean"] == pytest.approx(0.25)
+    assert math.isnan(kin["over_pairs"]["ci_low"])  # one pair: no interval
+    table = ablation.markdown(result)
+    assert "Pooled over the recipes" in table
+    assert "| e | 2.5 | dqn-pred − dqn-graph | 3 (2) |" in table
+
+
+def test_pooled_at_equal_speed_removes_the_speed_line(ablation) -> None:
+    # every seed on rate = 0.05·(speed − 16): pred is faster and collides more, but no more
+    # than the line says, so its equal-speed difference is 0 while its raw difference is not
+    rows = []
+    for kind, speeds in (("dqn-graph-50k", (16.0, 20.0)), ("dqn-pred-50k", (20.0, 24.0))):
+        for seed, speed in enumerate(speeds):
+            collided = round(0.05 * (speed - 16.0) * 20)
+            name = kind if seed == 0 else f"{kind}-s{seed}"
+            rows += _rows({name: [1] * collided + [0] * (20 - collided)}, speed=speed - 9.5)
+    (entry,) = ablation.ablation(rows)["pooled"]
+    assert entry["over_pairs"]["mean"] == pytest.approx(0.2)
+    assert entry["equal_speed_over_pairs"]["mean"] == pytest.approx(0.0, abs=1e-12)
+    assert entry["mean_speed"]["mean"] == pytest.approx(4.0)
+    assert [p["equal_speed"] for p in entry["pairs"]] == pytest.approx([0.0, 0.0], abs=1e-12)
