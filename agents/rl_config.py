@@ -162,6 +162,12 @@ class TrainAgentConfig:
     """The training env's ``warmup_redraws`` (:class:`envs.ScaleNetObservation`), where its id
     has a warm-up: a scene whose warm-up crashed the ego is drawn anew. Runs recorded before
     this field had none (0): their training episodes followed the crashed starts."""
+    oracle_range: float | None = None
+    """``predictor="oracle"`` only: the training envs' oracle simulates only the vehicles within
+    this distance [m] of the tracked ones (:class:`envs.ScaleNetObservation`'s ``oracle_range``:
+    its futures' error against the whole road is measured in
+    ``benchmarks/results/oracle_range.json``); None: the whole road (exact, slower). Evaluation
+    (the study) always uses the exact oracle."""
 
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
@@ -202,6 +208,19 @@ class TrainAgentConfig:
                 "'kinematics')"
             )
         self._check_learner()
+        if self.oracle_range is not None:
+            if self.predictor != "oracle" or self.obs != "graph+predictions":
+                raise ValueError(
+                    "oracle_range is a setting of the oracle's look-ahead: it needs obs "
+                    f"'graph+predictions' and predictor 'oracle' (got obs {self.obs!r}, predictor "
+                    f"{self.predictor!r})"
+                )
+            limit = self.oracle_range
+            if isinstance(limit, bool) or not isinstance(limit, int | float) or not limit > 0:
+                raise ValueError(f"oracle_range must be a distance > 0 [m] or None; got {limit!r}")
+            if not math.isfinite(limit):
+                raise ValueError(f"oracle_range must be finite (None: the whole road); got {limit}")
+            self.oracle_range = float(limit)
         redraws = self.warmup_redraws
         if isinstance(redraws, bool) or not isinstance(redraws, int) or redraws < 0:
             raise ValueError(f"warmup_redraws must be an integer >= 0; got {redraws!r}")
@@ -300,6 +319,8 @@ class TrainAgentConfig:
             kwargs["inner_observation"] = False
         if "warmup_redraws" in _entry_parameters(self.env_id):
             kwargs["warmup_redraws"] = self.warmup_redraws
+        if self.oracle_range is not None:
+            kwargs["oracle_range"] = self.oracle_range
         return kwargs
 
 
@@ -371,6 +392,7 @@ LEGACY_FIELDS: dict[str, Any] = {
     "reward_speed_range": None,
     "relative_velocity": False,
     "leader_readout": False,
+    "oracle_range": None,
     "learning_rate_final": None,
     "double_q": False,
     "target_update_interval": None,
@@ -453,6 +475,18 @@ RL_AGENTS.update(
         for name in ("dqn-graph", "dqn-pred")
     }
 )
+#: The oracle bound of the closing-speed recipe (``dqn-pred-oracle-50k-g95rv``): the recipe of
+#: ``dqn-pred-50k-g95rv`` with the true futures in place of SCALE-Net's. Its training envs'
+#: oracle simulates only the vehicles within 150 m of the tracked ones (``oracle_range``), 1.6×
+#: faster than the whole road at a 99th-percentile position error of ≈ 0.01 m
+#: (``benchmarks/oracle_range.py``); the study evaluates it with the exact oracle.
+ORACLE_RANGE = 150.0
+RL_AGENTS["dqn-pred-oracle-50k-g95rv"] = {
+    **RL_AGENTS["dqn-pred-oracle-50k"],
+    "gamma": 0.95,
+    "relative_velocity": True,
+    "oracle_range": ORACLE_RANGE,
+}
 #: The leader lever (``-50k-g95rl``): the closing-speed recipe with the vehicle ahead in the
 #: ego's lane in the read-out (``leader_readout``). With the closing speed in every slot's input
 #: the graph agents still crashed into the vehicle ahead (front collisions 0.18–0.21 where the

@@ -12,6 +12,7 @@ What it offers, each written once:
 - **queries** — :func:`lane_count`, :func:`leader` (gap and closing speed),
   :func:`collision_partner`, :func:`vehicle_state`, :func:`vehicle_lane`, :class:`VehicleIds`
   (stable ids: highway-env vehicles have none), :func:`meta_action_indexes`;
+- **speed** — :func:`fast_neighbours` (IDM/MOBIL's neighbour search, vectorised where it is exact);
 - **isolation** — :func:`frozen_rng` (a look-ahead leaves the road's generator as it was) and
   :func:`restore_vehicle_constants` (highway-env's intersection envs rewrite class constants of
   its vehicle classes for the whole process).
@@ -42,6 +43,7 @@ __all__ = [
     "collision_partner",
     "copy_env",
     "drive_ego_by_idm",
+    "fast_neighbours",
     "frame_time",
     "frozen_rng",
     "idm_decision",
@@ -109,6 +111,87 @@ def on_frames(base: Any, subscriber: Callable[[float], None]) -> None:
     hook.subscribers.append(subscriber)
 
 
+# ---------------------------------------------------------------------- speed
+
+
+class _NeighbourSearch:
+    """The instance attribute ``road.neighbour_vehicles`` of one episode: the same answer, faster.
+
+    highway-env's ``Road.neighbour_vehicles`` (the leader and follower of a vehicle on a lane,
+    asked by every IDM/MOBIL decision: ≈ 5 calls per vehicle per frame) loops in Python over
+    every vehicle, projecting each onto the lane with two ``np.dot`` calls: O(N) interpreted work
+    per call, half of a 50-vehicle frame. On a horizontal ``StraightLane`` (every highway lane) a
+    projection is exactly ``position - start`` (its direction is ``(1, 0)``, so each dot product
+    is one exact term), so one array subtraction over all vehicles gives the same floats, the
+    same ``on_lane`` test (margin 1 m) and, with highway-env's tie-breaking (the last vehicle at
+    the nearest position ahead, the first behind), the same vehicles. Any other lane, or
+    ``neighbour_vehicles_connected_lanes``, is answered by highway-env's own method.
+    """
+
+    def __init__(self, road: Any) -> None:
+        self.road = road
+        self.original = type(road).neighbour_vehicles.__get__(road)
+
+    def __call__(self, vehicle: Any, lane_index: Any = None) -> tuple[Any, Any]:
+        road = self.road
+        lane_index = lane_index or vehicle.lane_index
+        if not lane_index:
+            return None, None
+        lane = road.network.get_lane(lane_index)
+        if getattr(road, "neighbour_vehicles_connected_lanes", False) or not _is_horizontal(lane):
+            return self.original(vehicle, lane_index)
+        from highway_env.vehicle.objects import Landmark
+
+        others = [
+            v
+            for v in road.vehicles + road.objects
+            if v is not vehicle and not isinstance(v, Landmark)
+        ]
+        if not others:
+            return None, None
+        delta = np.array([v.position for v in others], dtype=float) - lane.start
+        s = float(vehicle.position[0] - lane.start[0])
+        along, across = delta[:, 0], delta[:, 1]
+        on_lane = (
+            (np.abs(across) <= lane.width / 2 + 1)
+            & (along >= -lane.VEHICLE_LENGTH)
+            & (along < lane.length + lane.VEHICLE_LENGTH)
+        )
+        ahead = np.flatnonzero(on_lane & (along >= s))
+        behind = np.flatnonzero(on_lane & (along < s))
+        front = rear = None
+        if ahead.size:
+            nearest = along[ahead]
+            front = others[ahead[np.flatnonzero(nearest == nearest.min())[-1]]]
+        if behind.size:
+            nearest = along[behind]
+            rear = others[behind[np.flatnonzero(nearest == nearest.max())[0]]]
+        return front, rear
+
+
+def _is_horizontal(lane: Any) -> bool:
+    from highway_env.road.lane import StraightLane
+
+    return (
+        type(lane) is StraightLane
+        and lane.direction[0] == 1.0
+        and lane.direction[1] == 0.0
+        and lane.width_at(0.0) == lane.width
+    )
+
+
+def fast_neighbours(base: Any) -> None:
+    """Answer the episode's neighbour searches with :class:`_NeighbourSearch` (same vehicles).
+
+    An instance attribute of the episode's road (``reset`` builds a new road, so call it after
+    every reset); deep copies (:func:`copy_env`) carry it. Nothing is patched on highway-env's
+    classes.
+    """
+    road = base.road
+    if not isinstance(road.__dict__.get("neighbour_vehicles"), _NeighbourSearch):
+        road.neighbour_vehicles = _NeighbourSearch(road)
+
+
 # ---------------------------------------------------------------------- looking ahead
 
 
@@ -154,7 +237,7 @@ def simulate_ahead(
 
 
 def simulate_env_ahead(
-    base: Any, tracked: list[Any], action: Any, horizon: float
+    base: Any, tracked: list[Any], action: Any, horizon: float, within: float | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """Positions (world) of ``tracked`` vehicles of a copy of ``base``, frame by frame.
 
@@ -167,6 +250,12 @@ def simulate_env_ahead(
         tracked: vehicles of ``base.road.vehicles``.
         action: the action to hold (applied at the first frame of every policy step).
         horizon: [s] how far ahead.
+        within: [m] None: simulate every vehicle (exact). A distance: the copy keeps only the
+            ego, ``tracked`` and the vehicles whose x lies within ``within`` of some tracked
+            vehicle's or the ego's, so a look-ahead costs what the neighbourhood costs, not the
+            whole road. Exact as long as no dropped vehicle would have reached a kept one's
+            IDM/MOBIL decisions within ``horizon``; its error is measured in
+            ``benchmarks/results/oracle_range.json``.
 
     Returns:
         ``(frame_times[F+1], positions_world[F+1, len(tracked), 2])``.
@@ -174,6 +263,14 @@ def simulate_env_ahead(
     sim = copy_env(base)
     order = {id(v): i for i, v in enumerate(base.road.vehicles)}
     copies = [sim.road.vehicles[order[id(v)]] for v in tracked]
+    if within is not None:
+        keep = {id(v) for v in copies} | {id(sim.vehicle)}
+        anchors = np.array([v.position[0] for v in [*copies, sim.vehicle]], dtype=float)
+        sim.road.vehicles = [
+            v
+            for v in sim.road.vehicles
+            if id(v) in keep or np.min(np.abs(anchors - v.position[0])) <= within
+        ]
     frequency = sim.config["simulation_frequency"]
     per_step = int(frequency // sim.config["policy_frequency"])
     last = np.array([v.position for v in copies], dtype=float).reshape(len(copies), 2)

@@ -146,6 +146,7 @@ def make_scalenet_env(
     warmup_s: float = 0.0,
     inner_observation: bool = True,
     warmup_redraws: int = 10,
+    oracle_range: float | None = None,
 ) -> gym.Env:
     """Entry point of every ``scalenet_sim/<id>``: the highway-env id wrapped for prediction."""
     from envs.wrapper import ScaleNetObservation
@@ -159,6 +160,7 @@ def make_scalenet_env(
         warmup_s=warmup_s,
         inner_observation=inner_observation,
         warmup_redraws=warmup_redraws,
+        oracle_range=oracle_range,
     )
 
 
@@ -175,6 +177,7 @@ def make_traffic_env(
     render_mode: str | None = None,
     inner_observation: bool = True,
     warmup_redraws: int = 10,
+    oracle_range: float | None = None,
 ) -> gym.Env:
     """Entry point of the interacting-traffic ids (``highway-interactive-v0`` and kin).
 
@@ -202,6 +205,7 @@ def make_traffic_env(
         warmup_s=warmup_s,
         inner_observation=inner_observation,
         warmup_redraws=warmup_redraws,
+        oracle_range=oracle_range,
     )
 
 
@@ -216,6 +220,7 @@ def make_random_density_env(
     warmup_s: float = 0.0,
     inner_observation: bool = True,
     warmup_redraws: int = 10,
+    oracle_range: float | None = None,
 ) -> gym.Env:
     """Entry point of ``scalenet_sim/highway-random-density-v0``: highway-env's own traffic.
 
@@ -236,6 +241,7 @@ def make_random_density_env(
         render_mode,
         inner_observation,
         warmup_redraws,
+        oracle_range,
     )
 
 

@@ -44,6 +44,7 @@ import torch
 from envs import spec
 from envs.highway import (
     check_single_agent,
+    fast_neighbours,
     frame_time,
     lane_count,
     observe_inner,
@@ -161,6 +162,13 @@ class ScaleNetObservation(gym.Wrapper):
         inner_observation: False: the wrapped env no longer computes its own observation
             (:func:`envs.highway.skip_inner_observation`): ``observation`` is a constant zero
             array of its space — for agents that read only the graph and the predictions.
+        fast_neighbours: answer IDM/MOBIL's neighbour searches with
+            :func:`envs.highway.fast_neighbours` (the same vehicles, so the same traffic, frame
+            for frame; tested); False keeps highway-env's own loop.
+        oracle_range: for ``predictor="oracle"``: None (default) simulates the whole road ahead
+            (the exact truth); a distance [m] simulates only the vehicles within it of the
+            tracked ones (``within`` of :func:`envs.highway.simulate_env_ahead`), several times
+            faster on a crowded road, for training oracle agents.
     """
 
     def __init__(
@@ -173,11 +181,26 @@ class ScaleNetObservation(gym.Wrapper):
         defer_prediction: bool = False,
         inner_observation: bool = True,
         warmup_redraws: int = 10,
+        fast_neighbours: bool = True,
+        oracle_range: float | None = None,
     ) -> None:
         check_single_agent(env)
         if not isinstance(inner_observation, bool):
             raise ValueError(f"inner_observation must be True or False; got {inner_observation!r}")
+        if not isinstance(fast_neighbours, bool):
+            raise ValueError(f"fast_neighbours must be True or False; got {fast_neighbours!r}")
         self.inner_observation = inner_observation
+        self.fast_neighbours = fast_neighbours
+        if oracle_range is not None and (
+            isinstance(oracle_range, bool)
+            or not isinstance(oracle_range, int | float)
+            or not (0.0 < oracle_range < float("inf"))
+        ):
+            raise ValueError(
+                f"oracle_range must be None (simulate every vehicle) or a distance > 0 [m]; "
+                f"got {oracle_range!r}"
+            )
+        self.oracle_range = None if oracle_range is None else float(oracle_range)
         super().__init__(env)
         if isinstance(max_vehicles, bool) or not isinstance(max_vehicles, int) or max_vehicles < 1:
             raise ValueError(f"max_vehicles must be a positive integer; got {max_vehicles!r}")
@@ -289,6 +312,8 @@ class ScaleNetObservation(gym.Wrapper):
             skip_inner_observation(base)
             obs = observe_inner(base)
         self.history.reset()
+        if self.fast_neighbours:
+            fast_neighbours(base)
         on_frames(base, self._record_frame)
         self.history.record(frame_time(base), base.road.vehicles)
         if self.warmup_s <= 0:
@@ -482,7 +507,9 @@ class ScaleNetObservation(gym.Wrapper):
         base = self.env.unwrapped
         tracked = [objects[vid] for vid in ids]
         horizon = self.future_steps * self.dt
-        frame_times, positions = simulate_env_ahead(base, tracked, self._last_action, horizon)
+        frame_times, positions = simulate_env_ahead(
+            base, tracked, self._last_action, horizon, self.oracle_range
+        )
         targets = self.prediction_times
         world = np.stack(
             [
