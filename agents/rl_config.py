@@ -477,9 +477,10 @@ RL_AGENTS.update(
 )
 #: The oracle bound of the closing-speed recipe (``dqn-pred-oracle-50k-g95rv``): the recipe of
 #: ``dqn-pred-50k-g95rv`` with the true futures in place of SCALE-Net's. Its training envs'
-#: oracle simulates only the vehicles within 150 m of the tracked ones (``oracle_range``), 1.6×
-#: faster than the whole road at a 99th-percentile position error of ≈ 0.01 m
-#: (``benchmarks/oracle_range.py``); the study evaluates it with the exact oracle.
+#: oracle simulates only the vehicles within 150 m of the tracked ones (``oracle_range``): its
+#: wrapped steps run 2.0× as fast as with the whole road, at a 4 s position RMSE of 0.17 m
+#: against the whole road's futures (99th percentile 0.35 m; 1 s: 0.0003 m;
+#: ``benchmarks/oracle_range.py``). The study evaluates it with the exact oracle.
 ORACLE_RANGE = 150.0
 RL_AGENTS["dqn-pred-oracle-50k-g95rv"] = {
     **RL_AGENTS["dqn-pred-oracle-50k"],

@@ -64,13 +64,15 @@ ANATOMY = (
     "lane_changes_per_km",
 )
 #: (base, other): other − base. graph vs kinematics: the representation; pred vs graph: the
-#: predictions; oracle and cv predictions against scalenet's.
+#: predictions; oracle and cv predictions against scalenet's; oracle vs graph: what true futures
+#: would add.
 COMPARISONS = (
     ("dqn-kinematics", "dqn-graph"),
     ("dqn-graph", "dqn-pred"),
     ("dqn-kinematics", "dqn-pred"),
     ("dqn-pred-cv", "dqn-pred"),
     ("dqn-pred", "dqn-pred-oracle"),
+    ("dqn-graph", "dqn-pred-oracle"),
     ("ppo-kinematics", "ppo-pred"),
 )
 #: The variants' name suffixes (agents.rl_config.RL_AGENTS): "" the 2·10⁴-step agents, "-50k"
@@ -135,6 +137,7 @@ CROSS_VARIANT = (
     ("dqn-kinematics-50k-g95", "dqn-graph-50k-g95rv"),
     ("dqn-kinematics-50k-g95", "dqn-pred-50k-g95rl"),
     ("dqn-kinematics-50k-g95", "dqn-graph-50k-g95rl"),
+    ("dqn-kinematics-50k-g95", "dqn-pred-oracle-50k-g95rv"),
 )
 
 #: The recipes :func:`pooled` pools: every 5·10⁴-step recipe whose agents are independent
@@ -430,14 +433,21 @@ def ablation(rows: list[dict], drop_crashed_at_start: bool = True) -> dict:
     return result
 
 
+#: Base kinds whose observation is privileged (the true futures): reported like every kind and
+#: measured against the speed line, but left out of its fit (:func:`speed_adjusted`), which
+#: describes the agents a user could deploy — a bound is not a member of that population.
+PRIVILEGED = ("dqn-pred-oracle",)
+
+
 def speed_adjusted(result: dict) -> list[dict]:
     """Collision rate at equal speed: each seed's residual from one line fitted per cell.
 
     Per (env, density), least squares of the per-seed collision rate on the per-seed mean
-    speed over every training seed of every kind (all variants pooled), then each kind's mean
-    residual with its t-CI over seeds, and each comparison's difference of mean residuals
-    (Welch). A negative residual collides less than the pooled runs at the same speed; the
-    line is descriptive (speed is itself an outcome of training), not a causal adjustment.
+    speed over every training seed of every kind (all variants pooled) except the
+    :data:`PRIVILEGED` ones, then each kind's mean residual (the privileged kinds' too) with
+    its t-CI over seeds, and each comparison's difference of mean residuals (Welch). A negative
+    residual collides less than the pooled runs at the same speed; the line is descriptive
+    (speed is itself an outcome of training), not a causal adjustment.
     """
     out = []
     for cell in result["cells"]:
@@ -447,21 +457,22 @@ def speed_adjusted(result: dict) -> list[dict]:
             for v in k["seeds"].values()
             if math.isfinite(v["mean_speed"]) and math.isfinite(v["collided"])
         ]
-        speed = np.array([p[1] for p in points])
-        rate = np.array([p[2] for p in points])
-        if len(points) < 3 or np.ptp(speed) == 0:
+        fit = [p for p in points if split_variant(p[0])[0] not in PRIVILEGED]
+        speed = np.array([p[1] for p in fit])
+        rate = np.array([p[2] for p in fit])
+        if len(fit) < 3 or np.ptp(speed) == 0:
             continue  # no line to fit
         slope, intercept = np.polyfit(speed, rate, 1)
         fitted = intercept + slope * speed
         ss_tot = float(((rate - rate.mean()) ** 2).sum())
         residuals: dict = defaultdict(list)
-        for (kind, _, _), r in zip(points, rate - fitted, strict=True):
-            residuals[kind].append(float(r))
+        for kind, v, c in points:
+            residuals[kind].append(float(c - (intercept + slope * v)))
         out.append(
             {
                 "env": cell["env"],
                 "density": cell["density"],
-                "n_seeds": len(points),
+                "n_seeds": len(fit),
                 "intercept": float(intercept),
                 "per_m_s": float(slope),
                 "r2": 1 - float(((rate - fitted) ** 2).sum()) / ss_tot if ss_tot else math.nan,

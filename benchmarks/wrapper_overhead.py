@@ -1,9 +1,12 @@
 """Step time with and without ScaleNetObservation, and the wrapper's memory over a long run.
 
-For highway-v0 with 50 and 100 vehicles and highway-fast-v0, a bare env and a wrapped env (same
-config, same seed, the idle action) are stepped *alternately*, one step each, so that machine
-load hits both alike; the median step times give the overhead ratio, and the wrapper's own time
-is split into history (frame recording + grid sampling), graph and predictor from its ``info``.
+For highway-v0 with 50 and 100 vehicles and highway-fast-v0, a bare env and two wrapped envs
+(same config, same seed, the idle action) are stepped *alternately*, one step each, so that
+machine load hits all alike; the median step times give the overhead ratios, and the wrapper's
+own time is split into history (frame recording + grid sampling), graph and predictor from its
+``info``. The wrapped envs differ in the neighbour search only: the default
+(:func:`envs.highway.fast_neighbours`, which makes highway-env's own simulation faster, the same
+traffic) and highway-env's own loop (``fast_neighbours=False``: what the wrapper itself adds).
 Then a 10 000-step wrapped highway-fast-v0 run records the process's resident memory.
 
     python benchmarks/wrapper_overhead.py            # default predictor: the shipped SCALE-Net
@@ -23,6 +26,7 @@ import highway_env  # noqa: F401
 import torch
 
 import scalenet_sim  # noqa: F401
+from envs.wrapper import find_wrapper
 
 ROOT = Path(__file__).resolve().parent
 CASES = {
@@ -36,6 +40,16 @@ def _config(extra: dict) -> dict:
     return {"simulation_frequency": 10, "policy_frequency": 2, "duration": 1000, **extra}
 
 
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return "unknown CPU"
+
+
 def _rss_mb() -> float:
     with open("/proc/self/statm") as handle:
         pages = int(handle.read().split()[1])
@@ -45,9 +59,13 @@ def _rss_mb() -> float:
 def overhead(base_id: str, extra: dict, steps: int, predictor: str) -> dict:
     bare = gym.make(base_id, config=_config(extra))
     wrapped = gym.make(f"scalenet_sim/{base_id}", predictor=predictor, config=_config(extra))
+    plain = gym.make(f"scalenet_sim/{base_id}", predictor=predictor, config=_config(extra))
+    find_wrapper(plain).fast_neighbours = False
     bare.reset(seed=0)
     wrapped.reset(seed=0)
-    t_bare, t_wrapped, split = [], [], {"history_ms": [], "graph_ms": [], "prediction_ms": []}
+    plain.reset(seed=0)
+    t_bare, t_wrapped, t_plain = [], [], []
+    split = {"history_ms": [], "graph_ms": [], "prediction_ms": []}
     in_range = []
     for _ in range(steps):
         start = time.perf_counter()
@@ -56,20 +74,28 @@ def overhead(base_id: str, extra: dict, steps: int, predictor: str) -> dict:
         start = time.perf_counter()
         _, _, done_b, trunc_b, info = wrapped.step(1)
         t_wrapped.append((time.perf_counter() - start) * 1e3)
+        start = time.perf_counter()
+        _, _, done_c, trunc_c, _ = plain.step(1)
+        t_plain.append((time.perf_counter() - start) * 1e3)
         for key in split:
             split[key].append(float(info[key]))
         in_range.append(info["vehicles_in_range"])
-        if done_a or trunc_a or done_b or trunc_b:  # keep the two on the same scene
+        if done_a or trunc_a or done_b or trunc_b or done_c or trunc_c:  # keep the same scene
             bare.reset(seed=len(t_bare))
             wrapped.reset(seed=len(t_bare))
+            plain.reset(seed=len(t_bare))
     result = {
         "bare_step_ms": statistics.median(t_bare),
         "wrapped_step_ms": statistics.median(t_wrapped),
+        "wrapped_highway_env_search_step_ms": statistics.median(t_plain),
         **{key: statistics.median(v) for key, v in split.items()},
         "vehicles_in_range_median": statistics.median(in_range),
         "steps": steps,
     }
     result["ratio"] = result["wrapped_step_ms"] / result["bare_step_ms"]
+    result["ratio_highway_env_search"] = (
+        result["wrapped_highway_env_search_step_ms"] / result["bare_step_ms"]
+    )
     return result
 
 
@@ -102,10 +128,17 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=60)
     parser.add_argument("--memory-steps", type=int, default=10_000)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--beside", default="nothing", help="what ran beside it (recorded)")
     parser.add_argument("--out", type=Path, default=ROOT / "results" / "wrapper_overhead.json")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    result = {"predictor": args.predictor, "threads": args.threads, "cases": {}}
+    result = {
+        "predictor": args.predictor,
+        "threads": args.threads,
+        "machine": _cpu_model(),
+        "beside": args.beside,
+        "cases": {},
+    }
     for name, (base_id, extra) in CASES.items():
         result["cases"][name] = overhead(base_id, extra, args.steps, args.predictor)
         print(name, json.dumps(result["cases"][name]), flush=True)
@@ -117,6 +150,9 @@ def main() -> None:
             "ratio": result["cases"][name]["ratio"],
             "target": f"<= {goal}",
             "met": result["cases"][name]["ratio"] <= goal,
+            # the wrapper's own cost, without the faster neighbour search it brings
+            "ratio_highway_env_search": result["cases"][name]["ratio_highway_env_search"],
+            "met_highway_env_search": result["cases"][name]["ratio_highway_env_search"] <= goal,
         }
         for name, goal in targets.items()
     }

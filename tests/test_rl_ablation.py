@@ -365,6 +365,29 @@ def test_speed_adjusted_residuals_separate_safer_from_slower(ablation) -> None:
     assert ablation.ablation(same_speed)["speed_adjusted"] == []
 
 
+def test_the_oracle_is_measured_against_the_speed_line_but_not_fitted(ablation) -> None:
+    # graph and pred on rate = 0.05·(speed − 16) exactly; an oracle 0.1 above the line must not
+    # tilt it, and its residual is how far above it lies
+    rows = []
+    for kind, offset in (("dqn-graph", 0.0), ("dqn-pred", 0.0), ("dqn-pred-oracle", 0.1)):
+        for seed, speed in enumerate((16.0, 20.0, 24.0)):
+            collided = round((0.05 * (speed - 16.0) + offset) * 20)
+            name = kind if seed == 0 else f"{kind}-s{seed}"
+            rows += _rows({name: [1] * collided + [0] * (20 - collided)}, speed=speed - 9.5)
+    result = ablation.ablation(rows)
+    (adjusted,) = result["speed_adjusted"]
+    assert adjusted["n_seeds"] == 6  # graph and pred only
+    assert adjusted["per_m_s"] == pytest.approx(0.05)
+    assert adjusted["kinds"]["dqn-pred"]["mean"] == pytest.approx(0.0, abs=1e-12)
+    assert adjusted["kinds"]["dqn-pred-oracle"]["mean"] == pytest.approx(0.1)
+    (oracle,) = [
+        c
+        for c in adjusted["comparisons"]
+        if (c["base"], c["other"]) == ("dqn-graph", "dqn-pred-oracle")
+    ]
+    assert oracle["diff"] == pytest.approx(0.1)
+
+
 def test_a_variant_step_is_also_paired_by_training_seed(ablation) -> None:
     # final models of seeds 0–2, validated snapshots of seeds 1–3 (seed 0 kept no snapshots)
     rows = _rows(
