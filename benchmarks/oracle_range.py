@@ -25,13 +25,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import time
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import torch
+from rl_speed import cpu_model  # benchmarks/ is on the path of a script run from it
 
 import scalenet_sim  # noqa: F401  (registers the ids)
 from agents.rl_config import ORACLE_RANGE, rl_agent_config
@@ -41,17 +41,6 @@ from envs.wrapper import find_wrapper
 ROOT = Path(__file__).resolve().parent
 RANGES = (250.0, 150.0, 100.0, 60.0)
 HORIZONS = (1.0, 2.0, 3.0, 4.0)
-
-
-def cpu_model() -> str:
-    """The CPU's model name from /proc/cpuinfo."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
 
 
 def _training_env(predictor: str, **overrides) -> gym.Env:

@@ -24,6 +24,7 @@ from pathlib import Path
 import gymnasium as gym
 import highway_env  # noqa: F401
 import torch
+from rl_speed import cpu_model  # benchmarks/ is on the path of a script run from it
 
 import scalenet_sim  # noqa: F401
 from envs.wrapper import find_wrapper
@@ -38,16 +39,6 @@ CASES = {
 
 def _config(extra: dict) -> dict:
     return {"simulation_frequency": 10, "policy_frequency": 2, "duration": 1000, **extra}
-
-
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return "unknown CPU"
 
 
 def _rss_mb() -> float:
@@ -135,7 +126,7 @@ def main() -> None:
     result = {
         "predictor": args.predictor,
         "threads": args.threads,
-        "machine": _cpu_model(),
+        "machine": cpu_model(),
         "beside": args.beside,
         "cases": {},
     }
