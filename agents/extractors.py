@@ -7,6 +7,9 @@ Both read :class:`envs.ScaleNetObservation`'s Dict observation and plug into SB3
 ``graph``               :class:`GraphPredictionExtractor` on SCALE-Net's scene graph now
 ``graph+predictions``   the same on the graph and every slot's predicted trajectory
 
+or, for either graph kind, :class:`NearestAheadExtractor` (``TrainAgentConfig.nearest_ahead``):
+the graph's nearest vehicles ahead at fixed rows, flattened, as Kinematics' MLP reads them.
+
 :class:`GraphPredictionExtractor` embeds each slot (its state, and its predicted positions when
 asked for), propagates over the normalised edge tensor (one EGCN-style step: a message per edge
 channel), and pools with attention from the ego plus a masked max — invariant to the order of
@@ -21,6 +24,15 @@ and its embedding after the message step, with a flag for "no leader" — the on
 car-follower's braking depends on, which attention and max pooling over every slot (behind and
 beside too) must otherwise single out by themselves. Kinematics' MLP reads its nearest vehicle
 ahead at a fixed row.
+
+:class:`NearestAheadExtractor` is the representation control of the ablation: it gives the graph
+kinds Kinematics' own field of view and read-out — highway-env's ``KinematicObservation`` (its
+default ``see_behind=False``, ``order="sorted"``) lists the vehicles less than two vehicle
+lengths behind the ego or anywhere ahead, nearest first by longitudinal distance, ego-relative,
+at fixed rows of one flat vector — taken from the graph's nodes (within its sensing radius), so
+``graph`` and ``graph+predictions`` differ only in the predicted-motion columns of the same rows,
+and the pair differs from the kinematics agent only in where the rows come from and in those
+columns.
 """
 
 from __future__ import annotations
@@ -33,12 +45,14 @@ from torch import nn
 
 from envs import spec
 
-__all__ = ["GraphPredictionExtractor", "KinematicsExtractor"]
+__all__ = ["GraphPredictionExtractor", "KinematicsExtractor", "NearestAheadExtractor"]
 
 
 _POSITION_SCALE = 50.0  # [m] the sensing radius
 _SPEED_SCALE = 30.0  # [m/s]
 _LANE_HALF_WIDTH = 2.0  # [m] half of highway-env's lane width (StraightLane.DEFAULT_WIDTH, 4 m)
+_LATERAL_SCALE = 10.0  # [m] two and a half lanes: adjacent lanes 0.4 apart
+_BEHIND = 10.0  # [m] Kinematics' see_behind=False keeps vehicles up to 2 × 5 m (length) behind
 
 
 class KinematicsExtractor(BaseFeaturesExtractor):
@@ -77,12 +91,7 @@ class GraphPredictionExtractor(BaseFeaturesExtractor):
         leader_readout: bool = False,
     ) -> None:
         super().__init__(observation_space, features_dim)
-        for key in (spec.NODES, spec.EDGES, spec.NODE_MASK, spec.PREDICTIONS, spec.PREDICTION_MASK):
-            if key not in observation_space.spaces:
-                raise ValueError(
-                    f"GraphPredictionExtractor reads the ScaleNetObservation Dict; key {key!r} "
-                    f"is missing (got {sorted(observation_space.spaces)})"
-                )
+        _check_keys("GraphPredictionExtractor", observation_space)
         self.use_predictions = use_predictions
         self.relative_velocity = relative_velocity
         self.leader_readout = leader_readout
@@ -167,3 +176,89 @@ class GraphPredictionExtractor(BaseFeaturesExtractor):
             flag = has.float()[:, None]
             parts += [inputs[:, 1:][rows, index] * flag, others[rows, index] * flag, flag]
         return self.head(torch.cat(parts, -1))
+
+
+def _check_keys(name: str, observation_space: spaces.Dict) -> None:
+    for key in (spec.NODES, spec.EDGES, spec.NODE_MASK, spec.PREDICTIONS, spec.PREDICTION_MASK):
+        if key not in observation_space.spaces:
+            raise ValueError(
+                f"{name} reads the ScaleNetObservation Dict; key {key!r} is missing "
+                f"(got {sorted(observation_space.spaces)})"
+            )
+
+
+class NearestAheadExtractor(BaseFeaturesExtractor):
+    """The graph's ``vehicles`` nearest vehicles ahead at fixed rows, flattened (no learning).
+
+    Row 0 is the ego, rows 1..``vehicles`` the present slots with x > −10 m (ego frame now:
+    ahead, or less than two vehicle lengths behind), nearest first by |x| — Kinematics' field of
+    view and order — zeros where there are fewer. Each row: presence, x / 50 m, y / 10 m,
+    (vx, vy) minus the ego's / 30 m/s, (vx, vy) / 30 m/s (the ego row: presence and its own
+    velocity); with ``use_predictions`` also the slot's predicted motion (each future position
+    minus its position now, / 50 m) and its prediction flag, zero for the ego. The policy's MLP
+    (``net_arch`` [256, 256], as the kinematics agent's) does the rest, as it does on Kinematics'
+    flattened rows.
+
+    Args:
+        observation_space: the wrapper's Dict space.
+        vehicles: rows besides the ego's (Kinematics' ``vehicles_count`` 5 is the ego and 4).
+        use_predictions: add the predicted-motion columns (``graph+predictions``).
+    """
+
+    BASE_COLUMNS = 7
+
+    def __init__(
+        self, observation_space: spaces.Dict, vehicles: int = 4, use_predictions: bool = True
+    ) -> None:
+        _check_keys("NearestAheadExtractor", observation_space)
+        if isinstance(vehicles, bool) or not isinstance(vehicles, int) or vehicles < 1:
+            raise ValueError(f"vehicles must be a positive integer; got {vehicles!r}")
+        future_steps = observation_space[spec.PREDICTIONS].shape[1]
+        row = self.BASE_COLUMNS + ((2 * future_steps + 1) if use_predictions else 0)
+        super().__init__(observation_space, (1 + vehicles) * row)
+        self.vehicles = vehicles
+        self.use_predictions = use_predictions
+        self.row_width = row
+
+    def nearest(self, obs: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """``([B, vehicles] index into slots 1..M, [B, vehicles] bool)``, nearest first.
+
+        Rows past the last vehicle in view hold index 0 and flag False.
+        """
+        nodes = obs[spec.NODES].float()[:, 1:]
+        present = obs[spec.NODE_MASK][:, 1:] > 0
+        in_view = present & (nodes[..., 0] > -_BEHIND)
+        key = torch.where(in_view, nodes[..., 0].abs(), torch.full_like(nodes[..., 0], np.inf))
+        slots = key.shape[1]
+        if slots < self.vehicles:  # fewer slots than rows: pad with "nobody"
+            key = torch.cat([key, key.new_full((key.shape[0], self.vehicles - slots), np.inf)], 1)
+        order = torch.sort(key, dim=-1, stable=True).indices[:, : self.vehicles]
+        has = torch.gather(key, 1, order).isfinite()
+        return torch.where(has, order, torch.zeros_like(order)), has
+
+    def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Features ``[B, (1 + vehicles) · row_width]``."""
+        nodes = obs[spec.NODES].float()
+        ego_velocity = nodes[:, :1, 2:4]
+        index, has = self.nearest(obs)
+        picked = torch.gather(nodes[:, 1:], 1, index[..., None].expand(-1, -1, nodes.shape[-1]))
+        flag = has.float()[..., None]
+        others = [
+            flag,
+            picked[..., :1] / _POSITION_SCALE,
+            picked[..., 1:2] / _LATERAL_SCALE,
+            (picked[..., 2:4] - ego_velocity) / _SPEED_SCALE,
+            picked[..., 2:4] / _SPEED_SCALE,
+        ]
+        ego = [nodes.new_ones(nodes.shape[0], 1, 1), nodes.new_zeros(nodes.shape[0], 1, 4)]
+        ego.append(ego_velocity / _SPEED_SCALE)
+        if self.use_predictions:
+            future = obs[spec.PREDICTIONS].float()  # [B, M, F, 2], ego frame now
+            known = obs[spec.PREDICTION_MASK].float()  # [B, M]
+            rows = torch.arange(index.shape[0], device=index.device)[:, None]
+            motion = (future[rows, index] - picked[..., None, :2]) / _POSITION_SCALE
+            known = known[rows, index][..., None]
+            others += [motion.flatten(2) * known, known]
+            ego.append(nodes.new_zeros(nodes.shape[0], 1, 2 * future.shape[2] + 1))
+        table = torch.cat([torch.cat(ego, -1), torch.cat(others, -1) * flag], 1)
+        return table.flatten(1)

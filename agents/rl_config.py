@@ -147,6 +147,13 @@ class TrainAgentConfig:
     ego's lane (its input row, its embedding, a presence flag; :class:`agents.extractors.
     GraphPredictionExtractor`), which Kinematics' MLP reads at a fixed row; off: attention and
     max pooling over every slot only."""
+    nearest_ahead: int | None = None
+    """Graph kinds only: the features extractor is :class:`agents.extractors.
+    NearestAheadExtractor`, the graph's ``nearest_ahead`` nearest vehicles ahead at fixed rows
+    (Kinematics' field of view and read-out; 4 with the ego is Kinematics' ``vehicles_count``
+    5), flattened into the policy's [256, 256] MLP as the kinematics agent's rows are; with
+    predictions, each row also holds its vehicle's predicted motion. None: the graph extractor
+    (:class:`agents.extractors.GraphPredictionExtractor`)."""
     device: str = "cpu"
     """Torch device of the policy: ``cpu`` or ``cuda``."""
     env_id: str = DEFAULT_ENV_ID
@@ -207,6 +214,7 @@ class TrainAgentConfig:
                 "kinematics MLP reads the vehicle ahead at a fixed row already (got obs "
                 "'kinematics')"
             )
+        self._check_nearest_ahead()
         self._check_learner()
         if self.oracle_range is not None:
             if self.predictor != "oracle" or self.obs != "graph+predictions":
@@ -232,6 +240,26 @@ class TrainAgentConfig:
             )
         self.vehicles_count = tuple(int(v) for v in self.vehicles_count)
         self.vehicles_density = tuple(float(v) for v in self.vehicles_density)
+
+    def _check_nearest_ahead(self) -> None:
+        """Refuse a ``nearest_ahead`` that is not a row count, or beside the graph extractor's."""
+        rows = self.nearest_ahead
+        if rows is None:
+            return
+        if isinstance(rows, bool) or not isinstance(rows, int) or rows < 1:
+            raise ValueError(f"nearest_ahead must be a positive integer or None; got {rows!r}")
+        if self.obs == "kinematics":
+            raise ValueError(
+                "nearest_ahead is a setting of the graph kinds' features extractor; the "
+                "kinematics agent reads highway-env's own rows (got obs 'kinematics')"
+            )
+        for name in ("relative_velocity", "leader_readout"):
+            if getattr(self, name):
+                raise ValueError(
+                    f"{name} is a setting of the graph extractor, which nearest_ahead replaces "
+                    "(its rows hold the closing speed, and the vehicle ahead is its first row "
+                    f"in the ego's lane); got nearest_ahead {rows} with {name} True"
+                )
 
     def _check_learner(self) -> None:
         """Refuse learner settings that are out of range or that the algorithm does not have."""
@@ -392,6 +420,7 @@ LEGACY_FIELDS: dict[str, Any] = {
     "reward_speed_range": None,
     "relative_velocity": False,
     "leader_readout": False,
+    "nearest_ahead": None,
     "oracle_range": None,
     "learning_rate_final": None,
     "double_q": False,
@@ -502,6 +531,21 @@ RL_AGENTS.update(
         for name in ("dqn-graph", "dqn-pred")
     }
 )
+#: The field-of-view lever (``-50k-g95n``): the γ 0.95 graph kinds read through
+#: :class:`agents.extractors.NearestAheadExtractor` (``nearest_ahead`` 4), Kinematics' field of
+#: view and read-out taken from the graph, with the kinematics agent's [256, 256] MLP. Neither the
+#: closing speed in every slot's input nor the leader in the read-out stopped the graph agents'
+#: tailgating, while the kinematics agent at γ 0.95 (the same learner and reward) collided 0.03 at
+#: 13.9 m/s: what differs is the extractor (attention and max pooling over up to sixteen slots,
+#: behind and beside included, against four fixed rows ahead, nearest first). Here ``dqn-graph``
+#: and ``dqn-pred`` share that representation and differ only in the predicted-motion columns.
+NEAREST_AHEAD = 4
+RL_AGENTS.update(
+    {
+        f"{name}-50k-g95n": {**RL_AGENTS[f"{name}-50k-g95"], "nearest_ahead": NEAREST_AHEAD}
+        for name in ("dqn-graph", "dqn-pred")
+    }
+)
 #: The collision-cost lever: a crash costs the learner about what it costs the evaluation. Over
 #: 334 training-time evaluations one collision per episode cost 15.3 of highway-env's return (the
 #: ablation's ``reward_tradeoff``: the decisions an early end forfeits), but at γ 0.8 ending the
@@ -599,15 +643,22 @@ def policy_kwargs(
     hidden: int = 64,
     relative_velocity: bool = False,
     leader_readout: bool = False,
+    nearest_ahead: int | None = None,
 ) -> dict[str, Any]:
     """SB3 ``policy_kwargs`` selecting the features extractor for an observation kind.
 
     Every size is stated, defaults included, so the agent's recipe records all of them.
     ``relative_velocity`` and ``leader_readout`` (graph kinds; :class:`TrainAgentConfig`'s
     fields) are stated only when on, so the recipes recorded before they existed read the same.
+    ``nearest_ahead`` (graph kinds) selects :class:`agents.extractors.NearestAheadExtractor`
+    with the kinematics agent's ``net_arch``.
     """
     # imported here: the run config (and the CLI that reads it) needs neither torch nor SB3
-    from agents.extractors import GraphPredictionExtractor, KinematicsExtractor
+    from agents.extractors import (
+        GraphPredictionExtractor,
+        KinematicsExtractor,
+        NearestAheadExtractor,
+    )
 
     if obs not in OBS_KINDS:
         raise ValueError(f"obs must be one of {OBS_KINDS}; got {obs!r}")
@@ -615,10 +666,25 @@ def policy_kwargs(
         for name, on in (
             ("relative_velocity", relative_velocity),
             ("leader_readout", leader_readout),
+            ("nearest_ahead", nearest_ahead is not None),
         ):
             if on:
                 raise ValueError(f"{name} is a graph kinds' setting; got obs 'kinematics'")
         return {"features_extractor_class": KinematicsExtractor, "net_arch": [256, 256]}
+    if nearest_ahead is not None:
+        if relative_velocity or leader_readout:
+            raise ValueError(
+                "nearest_ahead replaces the graph extractor; relative_velocity and "
+                "leader_readout are that extractor's settings"
+            )
+        return {
+            "features_extractor_class": NearestAheadExtractor,
+            "features_extractor_kwargs": {
+                "vehicles": nearest_ahead,
+                "use_predictions": obs == "graph+predictions",
+            },
+            "net_arch": [256, 256],
+        }
     extractor: dict[str, Any] = {
         "features_dim": features_dim,
         "hidden": hidden,
@@ -641,6 +707,7 @@ def run_policy_kwargs(config: TrainAgentConfig) -> dict[str, Any]:
         config.obs,
         relative_velocity=config.relative_velocity,
         leader_readout=config.leader_readout,
+        nearest_ahead=config.nearest_ahead,
     )
 
 
