@@ -42,6 +42,7 @@ import argparse
 import json
 import math
 from collections import defaultdict
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
@@ -83,7 +84,9 @@ COMPARISONS = (
 #: validation episodes, "-50k-g95v" likewise for the γ 0.95 runs, "-50k-g95r10" the γ 0.95 recipe
 #: with the training reward's speed term paid from 10 m/s (agents.rl_config.SPEED_BAND),
 #: "-50k-g95rv" the γ 0.95 graph kinds with the closing speed in their extractor's input,
-#: "-50k-g95rl" those with the vehicle ahead in the ego's lane in its read-out too. Every
+#: "-50k-g95rl" those with the vehicle ahead in the ego's lane in its read-out too, "-50k-g95n"
+#: the γ 0.95 graph kinds through Kinematics' field of view and read-out (the graph's nearest
+#: vehicles ahead at fixed rows; agents.rl_config.NEAREST_AHEAD). Every
 #: comparison is made within a variant; across variants, each kind against itself changed one
 #: step (:data:`VARIANT_STEPS`).
 VARIANTS = (
@@ -97,6 +100,7 @@ VARIANTS = (
     "-50k-g95r10",
     "-50k-g95rv",
     "-50k-g95rl",
+    "-50k-g95n",
 )
 #: (from, to): trained longer; then at a longer discount horizon, with a collision cost, or with
 #: the stabilised learner; then its validated snapshot instead of its final model (and the two
@@ -113,6 +117,7 @@ VARIANT_STEPS = (
     ("-50k-g95", "-50k-g95r10"),
     ("-50k-g95", "-50k-g95rv"),
     ("-50k-g95rv", "-50k-g95rl"),
+    ("-50k-g95", "-50k-g95n"),
 )
 #: (base, other) across variants and kinds at once, where the question needs it: the goal's
 #: "beats dqn-kinematics" for the agents of a variant without a kinematics agent of its own,
@@ -138,13 +143,16 @@ CROSS_VARIANT = (
     ("dqn-kinematics-50k-g95", "dqn-pred-50k-g95rl"),
     ("dqn-kinematics-50k-g95", "dqn-graph-50k-g95rl"),
     ("dqn-kinematics-50k-g95", "dqn-pred-oracle-50k-g95rv"),
+    ("dqn-kinematics-50k-g95", "dqn-pred-50k-g95n"),
+    ("dqn-kinematics-50k-g95", "dqn-graph-50k-g95n"),
 )
 
 #: The recipes :func:`pooled` pools: every 5·10⁴-step recipe whose agents are independent
 #: training runs, each its final model. Left out: the validated selections (``-50k-stv``,
 #: ``-50k-g95v`` re-use the runs of ``-50k-st`` and ``-50k-g95``: counting both would count one
 #: run twice) and the 2·10⁴-step agents (under the issue's 5·10⁴-step budget). Fixed before the
-#: third training seeds of ``-50k-g95rv`` and ``-50k-g95rl`` were swept.
+#: third training seeds of ``-50k-g95rv`` and ``-50k-g95rl`` were swept; ``-50k-g95n`` (the same
+#: definition) added before its first run.
 POOLED_RECIPES = (
     "-50k",
     "-50k-c12",
@@ -153,6 +161,7 @@ POOLED_RECIPES = (
     "-50k-g95r10",
     "-50k-g95rv",
     "-50k-g95rl",
+    "-50k-g95n",
 )
 #: (base, other) pooled across :data:`POOLED_RECIPES`, each pair within one recipe: what
 #: predictions add to the graph, and the goal's "beats dqn-kinematics" (where a recipe has a
@@ -430,6 +439,7 @@ def ablation(rows: list[dict], drop_crashed_at_start: bool = True) -> dict:
         result["cells"].append(cell)
     result["speed_adjusted"] = speed_adjusted(result)
     result["pooled"] = pooled(result)
+    result["goal"] = goal(result)
     return result
 
 
@@ -573,6 +583,99 @@ def pooled(result: dict) -> list[dict]:
     return out
 
 
+#: The issue's goal, per recipe: ``dqn-pred`` below ``dqn-graph`` on the collision or the
+#: near-miss rate with seed CIs that do not overlap, and below ``dqn-kinematics``.
+GOAL_METRICS = ("collided", "near_misses_per_km")
+
+
+def reference_kinematics(variant: str, kinds: Iterable[str]) -> str | None:
+    """The kinematics agent a variant's prediction agent is held against for the goal.
+
+    The variant's own ``dqn-kinematics<variant>`` where present, else the last
+    :data:`CROSS_VARIANT` partner of ``dqn-pred<variant>`` present (for the γ 0.95 variants the
+    γ 0.95 kinematics agent); None where there is none.
+    """
+    kinds = set(kinds)
+    own = f"dqn-kinematics{variant}"
+    if own in kinds:
+        return own
+    partners = [b for b, o in CROSS_VARIANT if o == f"dqn-pred{variant}" and b in kinds]
+    return partners[-1] if partners else None
+
+
+def _sign(base: dict[str, float], other: dict[str, float]) -> dict:
+    """Training seeds where ``other`` is lower / higher / tied, with the two-sided sign test."""
+    shared = [s for s in set(base) & set(other) if math.isfinite(base[s] + other[s])]
+    lower = sum(other[s] < base[s] for s in shared)
+    higher = sum(other[s] > base[s] for s in shared)
+    p = float(sps.binomtest(lower, lower + higher).pvalue) if lower + higher else math.nan
+    return {"lower": lower, "higher": higher, "tied": len(shared) - lower - higher, "p": p}
+
+
+def goal(result: dict) -> list[dict]:
+    """The goal's test, generated per recipe and cell, so that no summary copies it by hand.
+
+    For every variant with both ``dqn-pred<variant>`` and ``dqn-graph<variant>`` in a cell, per
+    metric of :data:`GOAL_METRICS`: both seed CIs, whether they are separated with the prediction
+    agent's below (None where either kind has one seed), pred − graph (Welch over seeds), the
+    seed sign count (pred lower / higher / tied among the seeds both have), and against
+    :func:`reference_kinematics`: pred − kinematics (Welch) and whether pred's mean is lower.
+    ``met``: some metric is separated and below the kinematics agent's too; a recipe meets the
+    goal where every one of its cells does.
+    """
+    entries = []
+    variants = {split_variant(k)[1] for cell in result["cells"] for k in cell["kinds"]}
+    for variant in sorted(variants, key=lambda v: VARIANTS.index(v) if v in VARIANTS else -1):
+        pred, graph = f"dqn-pred{variant}", f"dqn-graph{variant}"
+        for cell in result["cells"]:
+            kinds = cell["kinds"]
+            if pred not in kinds or graph not in kinds:
+                continue
+            kinematics = reference_kinematics(variant, kinds)
+            entry: dict = {
+                "env": cell["env"],
+                "density": cell["density"],
+                "variant": variant,
+                "pred": pred,
+                "graph": graph,
+                "kinematics": kinematics,
+            }
+            met = False
+            for metric in GOAL_METRICS:
+                values = {
+                    kind: {s: v[metric] for s, v in kinds[kind]["seeds"].items()}
+                    for kind in (pred, graph, kinematics)
+                    if kind is not None
+                }
+                a, b = kinds[pred][metric], kinds[graph][metric]
+                both = math.isfinite(a["ci_low"]) and math.isfinite(b["ci_low"])
+                m: dict = {
+                    "pred": a,
+                    "graph": b,
+                    "separated": bool(a["ci_high"] < b["ci_low"]) if both else None,
+                    "pred_minus_graph": welch_ci(
+                        list(values[graph].values()),
+                        list(values[pred].values()),
+                        BOUNDS.get(metric),
+                    ),
+                    "sign": _sign(values[graph], values[pred]),
+                }
+                if kinematics is not None:
+                    k = kinds[kinematics][metric]
+                    m["kinematics"] = k
+                    m["pred_minus_kinematics"] = welch_ci(
+                        list(values[kinematics].values()),
+                        list(values[pred].values()),
+                        BOUNDS.get(metric),
+                    )
+                    m["beats_kinematics"] = bool(a["mean"] < k["mean"])
+                met = met or bool(m["separated"] and m.get("beats_kinematics"))
+                entry[metric] = m
+            entry["met"] = met
+            entries.append(entry)
+    return entries
+
+
 def _fmt(entry: dict, digits: int = 2) -> str:
     if not math.isfinite(entry.get("mean", entry.get("diff", math.nan))):
         return "–"
@@ -580,6 +683,10 @@ def _fmt(entry: dict, digits: int = 2) -> str:
     if not math.isfinite(entry["ci_low"]):
         return f"{value:.{digits}f}"
     return f"{value:.{digits}f} [{entry['ci_low']:.{digits}f}, {entry['ci_high']:.{digits}f}]"
+
+
+def _verdict(value: bool | None) -> str:
+    return "–" if value is None else ("yes" if value else "no")
 
 
 def markdown(result: dict) -> str:
@@ -695,6 +802,38 @@ def markdown(result: dict) -> str:
         ]
         lines += [f"| {kind} | {_fmt(k, 3)} |" for kind, k in adjusted["kinds"].items()]
         lines += [f"| {c['other']} − {c['base']} | {_fmt(c, 3)} |" for c in adjusted["comparisons"]]
+    if result.get("goal"):
+        lines += [
+            "",
+            "The goal per recipe (generated: no summary copies it by hand): dqn-pred − dqn-graph "
+            "of one recipe, collision rate and near misses; `sep.`: the two seed CIs do not "
+            "overlap with the prediction agent's below; signs: training seeds where pred is "
+            "lower / higher / tied (two-sided sign test); kinematics: the recipe's own "
+            "kinematics agent or, where it has none, its reference (`reference_kinematics`); "
+            "met: separated on a metric on which pred is also below the kinematics agent.",
+            "",
+            "| env | density | recipe | seeds (pred/graph) | pred collision rate "
+            "| graph collision rate | sep. | pred − graph | signs, p | near misses sep. "
+            "| kinematics | pred − kinematics | met |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        ]
+        for g in result["goal"]:
+            c, n = g["collided"], g["near_misses_per_km"]
+            sign = c["sign"]
+            p_value = "–" if not math.isfinite(sign["p"]) else f"{sign['p']:.3f}"
+            kin = (
+                f"{g['kinematics']} {_fmt(c['kinematics'])}" if g["kinematics"] is not None else "–"
+            )
+            lines.append(
+                f"| {g['env']} | {g['density']} | `{g['variant'] or '(2·10⁴)'}` | "
+                f"{c['pred']['n_seeds']}/{c['graph']['n_seeds']} | {_fmt(c['pred'])} | "
+                f"{_fmt(c['graph'])} | {_verdict(c['separated'])} | "
+                f"{_fmt(c['pred_minus_graph'], 3)} | "
+                f"{sign['lower']}/{sign['higher']}/{sign['tied']}, {p_value} | "
+                f"{_verdict(n['separated'])} | {kin} | "
+                f"{_fmt(c['pred_minus_kinematics'], 3) if 'pred_minus_kinematics' in c else '–'}"
+                f" | {'yes' if g['met'] else 'no'} |"
+            )
     if result.get("pooled"):
         lines += [
             "",

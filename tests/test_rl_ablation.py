@@ -494,3 +494,58 @@ def test_pooled_at_equal_speed_removes_the_speed_line(ablation) -> None:
     assert entry["equal_speed_over_pairs"]["mean"] == pytest.approx(0.0, abs=1e-12)
     assert entry["mean_speed"]["mean"] == pytest.approx(4.0)
     assert [p["equal_speed"] for p in entry["pairs"]] == pytest.approx([0.0, 0.0], abs=1e-12)
+
+
+def test_the_goal_is_generated_per_recipe_with_separation_signs_and_kinematics(ablation) -> None:
+    # -50k-g95n: pred 0 at three seeds, graph 1 / 0.75 / 1: separated seed CIs; its kinematics
+    # reference is the γ 0.95 agent (the recipe has none of its own)
+    agents = {
+        "dqn-graph-50k-g95n-s0": [1, 1, 1, 1],  # not shipped yet: its seed by name
+        "dqn-graph-50k-g95n-s1": [1, 1, 1, 0],
+        "dqn-graph-50k-g95n-s2": [1, 1, 1, 1],
+        "dqn-pred-50k-g95n-s0": [0, 0, 0, 0],
+        "dqn-pred-50k-g95n-s1": [0, 0, 0, 0],
+        "dqn-pred-50k-g95n-s2": [0, 0, 0, 0],
+        # -50k: overlapping CIs, and a kinematics agent of its own
+        "dqn-graph-50k": [1, 0, 0, 0],
+        "dqn-graph-50k-s1": [1, 1, 0, 0],
+        "dqn-pred-50k": [1, 0, 0, 0],
+        "dqn-pred-50k-s1": [0, 0, 0, 0],
+        "dqn-kinematics-50k": [0, 0, 0, 0],
+        "dqn-kinematics-50k-s1": [0, 0, 0, 0],
+    }
+    # a kinematics agent that never collides: pred (0) is not below it, the goal is not met
+    safe = {"dqn-kinematics-50k-g95": [0, 0, 0, 0], "dqn-kinematics-50k-g95-s1": [0, 0, 0, 0]}
+    result = ablation.ablation(_rows({**agents, **safe}))
+    by = {g["variant"]: g for g in result["goal"]}
+    assert set(by) == {"-50k", "-50k-g95n"}
+    n = by["-50k-g95n"]
+    assert n["kinematics"] == "dqn-kinematics-50k-g95" and n["pred"] == "dqn-pred-50k-g95n"
+    c = n["collided"]
+    graph = [1.0, 0.75, 1.0]
+    half = sps.t.ppf(0.975, 2) * np.std(graph, ddof=1) / math.sqrt(3)
+    assert c["graph"]["ci_low"] == pytest.approx(np.mean(graph) - half)
+    assert c["pred"]["ci_high"] == pytest.approx(0.0) and c["separated"] is True
+    assert c["pred_minus_graph"]["diff"] == pytest.approx(-np.mean(graph))
+    assert c["sign"] == {"lower": 3, "higher": 0, "tied": 0, "p": pytest.approx(0.25)}
+    assert c["beats_kinematics"] is False and c["pred_minus_kinematics"]["diff"] == 0.0
+    assert n["met"] is False
+    plain = by["-50k"]
+    assert plain["kinematics"] == "dqn-kinematics-50k" and plain["collided"]["separated"] is False
+    assert plain["collided"]["sign"] == {"lower": 1, "higher": 0, "tied": 1, "p": 1.0}
+    # against a kinematics agent at 0.25 / 0.5, the separated pred agent meets the goal
+    risky = {"dqn-kinematics-50k-g95": [1, 0, 0, 0], "dqn-kinematics-50k-g95-s1": [1, 1, 0, 0]}
+    result = ablation.ablation(_rows({**agents, **risky}))
+    n = {g["variant"]: g for g in result["goal"]}["-50k-g95n"]
+    assert n["collided"]["beats_kinematics"] is True and n["met"] is True
+    assert {g["variant"]: g for g in result["goal"]}["-50k"]["met"] is False
+    table = ablation.markdown(result)
+    assert "The goal per recipe" in table
+    assert "| e | 2.5 | `-50k-g95n` | 3/3 | 0.00 [0.00, 0.00] |" in table
+
+
+def test_a_one_seed_recipe_has_no_separation_verdict(ablation) -> None:
+    rows = _rows({"dqn-graph-50k-st": [1, 1, 0, 0], "dqn-pred-50k-st": [0, 0, 0, 0]})
+    (g,) = ablation.ablation(rows)["goal"]
+    assert g["collided"]["separated"] is None and g["kinematics"] is None and g["met"] is False
+    assert "pred_minus_kinematics" not in g["collided"]
