@@ -192,3 +192,32 @@ def test_a_trained_agent_rebuilds_its_rows_from_the_recipe(tmp_path) -> None:
     obs, info = env.reset(seed=4)
     assert env.action_space.contains(agent.act(obs, info))
     env.close()
+
+
+def test_its_rows_are_kinematics_own_vehicles_within_the_graph_radius() -> None:
+    """On the training env, the rows list the vehicles highway-env's Kinematics lists, nearest
+    first, as far as the graph's 50 m sensing radius reaches (Kinematics sees up to 200 m)."""
+    config = rl_agent_config("dqn-graph-50k-g95n")
+    kwargs = {**config.env_kwargs(), "inner_observation": True, "predictor": "cv"}
+    env = gym.make(config.env_id, **kwargs)
+    obs, _ = env.reset(seed=3)
+    inner = env.unwrapped.observation_type  # the reset's own
+    assert (inner.see_behind, inner.order, inner.absolute) == (False, "sorted", False)
+    x_range = inner.features_range["x"][1]  # set by the first observation: 200 m
+    extractor = NearestAheadExtractor(env.observation_space, vehicles=inner.vehicles_count - 1)
+    compared = 0
+    for _ in range(12):
+        rows = extractor({k: torch.as_tensor(v)[None] for k, v in obs.items()})
+        rows = rows.reshape(inner.vehicles_count, -1).numpy()
+        kin = obs[spec.INNER]
+        for ours, theirs in zip(rows[1:], kin[1:], strict=True):
+            if not theirs[0] or abs(theirs[1] * x_range) > 45.0:
+                break  # past Kinematics' last vehicle, or near the graph's radius
+            assert ours[0] == 1.0
+            assert ours[1] * 50.0 == pytest.approx(theirs[1] * x_range, abs=0.5)
+            compared += 1
+        obs, _, terminated, truncated, _ = env.step(1)  # IDLE: the ego's heading along its lane
+        if terminated or truncated:
+            break
+    env.close()
+    assert compared >= 12
