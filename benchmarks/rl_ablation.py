@@ -568,16 +568,7 @@ def pooled(result: dict) -> list[dict]:
                 ]
                 entry[prefix + "over_pairs"] = _t_ci(values)
                 entry[prefix + "over_recipes"] = _t_ci(by_recipe)
-                lower = sum(v < 0 for v in values)
-                higher = sum(v > 0 for v in values)
-                entry[prefix + "sign"] = {
-                    "lower": int(lower),
-                    "higher": int(higher),
-                    "tied": len(values) - lower - higher,
-                    "p": float(sps.binomtest(lower, lower + higher).pvalue)
-                    if lower + higher
-                    else math.nan,
-                }
+                entry[prefix + "sign"] = sign_test(values)
             entry["mean_speed"] = _t_ci([p["mean_speed"] for p in pairs], -math.inf, math.inf)
             out.append(entry)
     return out
@@ -603,13 +594,18 @@ def reference_kinematics(variant: str, kinds: Iterable[str]) -> str | None:
     return partners[-1] if partners else None
 
 
-def _sign(base: dict[str, float], other: dict[str, float]) -> dict:
-    """Training seeds where ``other`` is lower / higher / tied, with the two-sided sign test."""
-    shared = [s for s in set(base) & set(other) if math.isfinite(base[s] + other[s])]
-    lower = sum(other[s] < base[s] for s in shared)
-    higher = sum(other[s] > base[s] for s in shared)
+def sign_test(differences: list[float]) -> dict:
+    """Differences below / above / at 0, with the two-sided sign test (NaN p without any)."""
+    lower = int(sum(d < 0 for d in differences))
+    higher = int(sum(d > 0 for d in differences))
     p = float(sps.binomtest(lower, lower + higher).pvalue) if lower + higher else math.nan
-    return {"lower": lower, "higher": higher, "tied": len(shared) - lower - higher, "p": p}
+    return {"lower": lower, "higher": higher, "tied": len(differences) - lower - higher, "p": p}
+
+
+def _sign(base: dict[str, float], other: dict[str, float]) -> dict:
+    """:func:`sign_test` of ``other − base`` over the training seeds both have."""
+    shared = [s for s in set(base) & set(other) if math.isfinite(base[s] + other[s])]
+    return sign_test([other[s] - base[s] for s in shared])
 
 
 def goal(result: dict) -> list[dict]:
