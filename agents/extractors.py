@@ -53,6 +53,11 @@ _SPEED_SCALE = 30.0  # [m/s]
 _LANE_HALF_WIDTH = 2.0  # [m] half of highway-env's lane width (StraightLane.DEFAULT_WIDTH, 4 m)
 _LATERAL_SCALE = 10.0  # [m] two and a half lanes: adjacent lanes 0.4 apart
 _BEHIND = 10.0  # [m] Kinematics' see_behind=False keeps vehicles up to 2 × 5 m (length) behind
+#: highway-env's Kinematics normalisation (``normalize`` and ``clip`` on, its default
+#: ``features_range``) on the RL training road (highway-fast's 3 lanes): x within ±5 × 40 m/s
+#: (``Vehicle.MAX_SPEED``), y within ± lane width × lanes, velocities within ±2 × 40 m/s.
+KINEMATICS_RANGE = {"x": 200.0, "y": 4.0 * 3, "v": 80.0}
+SCALINGS = ("graph", "kinematics")
 
 
 class KinematicsExtractor(BaseFeaturesExtractor):
@@ -192,10 +197,16 @@ class NearestAheadExtractor(BaseFeaturesExtractor):
 
     Row 0 is the ego, rows 1..``vehicles`` the present slots with x > −10 m (ego frame now:
     ahead, or less than two vehicle lengths behind), nearest first by |x| — Kinematics' field of
-    view and order — zeros where there are fewer. Each row: presence, x / 50 m, y / 10 m,
-    (vx, vy) minus the ego's / 30 m/s, (vx, vy) / 30 m/s (the ego row: presence and its own
-    velocity); with ``use_predictions`` also the slot's predicted motion (each future position
-    minus its position now, / 50 m) and its prediction flag, zero for the ego. The policy's MLP
+    view and order — zeros where there are fewer. Each row, with ``scaling`` ``"graph"``:
+    presence, x / 50 m, y / 10 m, (vx, vy) minus the ego's / 30 m/s, (vx, vy) / 30 m/s (the ego
+    row: presence and its own velocity); with ``scaling`` ``"kinematics"``, highway-env's
+    Kinematics numbers (``absolute`` False, ``normalize`` and ``clip`` on): presence, the offset
+    from the ego in the world frame x / 200 m, y / 12 m, the velocity minus the ego's / 80 m/s,
+    each clipped to [−1, 1], and the ego row presence, its world x / 200 m and y / 12 m and its
+    velocity / 80 m/s, clipped (:data:`KINEMATICS_RANGE`: the 3-lane training road's ranges) —
+    Kinematics' own rows as far as the graph's sensing radius reaches. With ``use_predictions``
+    each row also holds the slot's predicted motion (each future position minus its position
+    now, ego frame, / 50 m) and its prediction flag, zero for the ego. The policy's MLP
     (``net_arch`` [256, 256], as the kinematics agent's) does the rest, as it does on Kinematics'
     flattened rows.
 
@@ -203,21 +214,31 @@ class NearestAheadExtractor(BaseFeaturesExtractor):
         observation_space: the wrapper's Dict space.
         vehicles: rows besides the ego's (Kinematics' ``vehicles_count`` 5 is the ego and 4).
         use_predictions: add the predicted-motion columns (``graph+predictions``).
+        scaling: ``"graph"`` or ``"kinematics"``, the rows' numbers (above).
     """
 
     BASE_COLUMNS = 7
+    KINEMATICS_COLUMNS = 5
 
     def __init__(
-        self, observation_space: spaces.Dict, vehicles: int = 4, use_predictions: bool = True
+        self,
+        observation_space: spaces.Dict,
+        vehicles: int = 4,
+        use_predictions: bool = True,
+        scaling: str = "graph",
     ) -> None:
         _check_keys("NearestAheadExtractor", observation_space)
         if isinstance(vehicles, bool) or not isinstance(vehicles, int) or vehicles < 1:
             raise ValueError(f"vehicles must be a positive integer; got {vehicles!r}")
+        if scaling not in SCALINGS:
+            raise ValueError(f"scaling must be one of {SCALINGS}; got {scaling!r}")
         future_steps = observation_space[spec.PREDICTIONS].shape[1]
-        row = self.BASE_COLUMNS + ((2 * future_steps + 1) if use_predictions else 0)
+        base = self.BASE_COLUMNS if scaling == "graph" else self.KINEMATICS_COLUMNS
+        row = base + ((2 * future_steps + 1) if use_predictions else 0)
         super().__init__(observation_space, (1 + vehicles) * row)
         self.vehicles = vehicles
         self.use_predictions = use_predictions
+        self.scaling = scaling
         self.row_width = row
 
     def nearest(self, obs: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
@@ -243,15 +264,18 @@ class NearestAheadExtractor(BaseFeaturesExtractor):
         index, has = self.nearest(obs)
         picked = torch.gather(nodes[:, 1:], 1, index[..., None].expand(-1, -1, nodes.shape[-1]))
         flag = has.float()[..., None]
-        others = [
-            flag,
-            picked[..., :1] / _POSITION_SCALE,
-            picked[..., 1:2] / _LATERAL_SCALE,
-            (picked[..., 2:4] - ego_velocity) / _SPEED_SCALE,
-            picked[..., 2:4] / _SPEED_SCALE,
-        ]
-        ego = [nodes.new_ones(nodes.shape[0], 1, 1), nodes.new_zeros(nodes.shape[0], 1, 4)]
-        ego.append(ego_velocity / _SPEED_SCALE)
+        if self.scaling == "kinematics":
+            others, ego = self._kinematics_rows(obs, picked, ego_velocity, flag)
+        else:
+            others = [
+                flag,
+                picked[..., :1] / _POSITION_SCALE,
+                picked[..., 1:2] / _LATERAL_SCALE,
+                (picked[..., 2:4] - ego_velocity) / _SPEED_SCALE,
+                picked[..., 2:4] / _SPEED_SCALE,
+            ]
+            ego = [nodes.new_ones(nodes.shape[0], 1, 1), nodes.new_zeros(nodes.shape[0], 1, 4)]
+            ego.append(ego_velocity / _SPEED_SCALE)
         if self.use_predictions:
             future = obs[spec.PREDICTIONS].float()  # [B, M, F, 2], ego frame now
             known = obs[spec.PREDICTION_MASK].float()  # [B, M]
@@ -262,3 +286,27 @@ class NearestAheadExtractor(BaseFeaturesExtractor):
             ego.append(nodes.new_zeros(nodes.shape[0], 1, 2 * future.shape[2] + 1))
         table = torch.cat([torch.cat(ego, -1), torch.cat(others, -1) * flag], 1)
         return table.flatten(1)
+
+    @staticmethod
+    def _kinematics_rows(
+        obs: dict[str, torch.Tensor],
+        picked: torch.Tensor,
+        ego_velocity: torch.Tensor,
+        flag: torch.Tensor,
+    ) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        """The rows' base columns as Kinematics computes them: world frame, its ranges, clipped."""
+        pose = obs[spec.EGO_POSE].float()  # [B, 3]: world x, y, heading
+        cos, sin = pose[:, 2].cos()[:, None, None], pose[:, 2].sin()[:, None, None]
+
+        def world(xy: torch.Tensor) -> torch.Tensor:  # ego frame -> world axes
+            x, y = xy[..., :1], xy[..., 1:2]
+            return torch.cat([cos * x - sin * y, sin * x + cos * y], -1)
+
+        span = KINEMATICS_RANGE
+        position = picked.new_tensor([span["x"], span["y"]])
+        offset = world(picked[..., :2]) / position
+        closing = world(picked[..., 2:4] - ego_velocity) / span["v"]
+        others = [flag, torch.cat([offset, closing], -1).clamp(-1.0, 1.0)]
+        own = torch.cat([pose[:, None, :2] / position, world(ego_velocity) / span["v"]], -1)
+        ego = [flag.new_ones(flag.shape[0], 1, 1), own.clamp(-1.0, 1.0)]
+        return others, ego

@@ -154,6 +154,13 @@ class TrainAgentConfig:
     5), flattened into the policy's [256, 256] MLP as the kinematics agent's rows are; with
     predictions, each row also holds its vehicle's predicted motion. None: the graph extractor
     (:class:`agents.extractors.GraphPredictionExtractor`)."""
+    nearest_ahead_scaling: Literal["graph", "kinematics"] = "graph"
+    """``nearest_ahead`` only: the rows' numbers. ``graph``: ego frame, x / 50 m (the sensing
+    radius), y / 10 m, velocities relative to the ego's and own / 30 m/s; ``kinematics``:
+    highway-env's Kinematics numbers (world-frame offsets x / 200 m, y / 12 m, relative
+    velocities / 80 m/s, the ego row its world position and velocity, all clipped to [−1, 1];
+    :data:`agents.extractors.KINEMATICS_RANGE`), so that only the graph's 50 m reach differs
+    from the kinematics agent's rows."""
     device: str = "cpu"
     """Torch device of the policy: ``cpu`` or ``cuda``."""
     env_id: str = DEFAULT_ENV_ID
@@ -245,6 +252,11 @@ class TrainAgentConfig:
         """Refuse a ``nearest_ahead`` that is not a row count, or beside the graph extractor's."""
         rows = self.nearest_ahead
         if rows is None:
+            if self.nearest_ahead_scaling != "graph":
+                raise ValueError(
+                    "nearest_ahead_scaling is a setting of nearest_ahead's rows; got "
+                    f"nearest_ahead_scaling {self.nearest_ahead_scaling!r} without nearest_ahead"
+                )
             return
         if isinstance(rows, bool) or not isinstance(rows, int) or rows < 1:
             raise ValueError(f"nearest_ahead must be a positive integer or None; got {rows!r}")
@@ -252,6 +264,11 @@ class TrainAgentConfig:
             raise ValueError(
                 "nearest_ahead is a setting of the graph kinds' features extractor; the "
                 "kinematics agent reads highway-env's own rows (got obs 'kinematics')"
+            )
+        scaling = self.nearest_ahead_scaling
+        if scaling not in ("graph", "kinematics"):
+            raise ValueError(
+                f"nearest_ahead_scaling must be 'graph' or 'kinematics'; got {scaling!r}"
             )
         for name in ("relative_velocity", "leader_readout"):
             if getattr(self, name):
@@ -421,6 +438,7 @@ LEGACY_FIELDS: dict[str, Any] = {
     "relative_velocity": False,
     "leader_readout": False,
     "nearest_ahead": None,
+    "nearest_ahead_scaling": "graph",
     "oracle_range": None,
     "learning_rate_final": None,
     "double_q": False,
@@ -546,6 +564,20 @@ RL_AGENTS.update(
         for name in ("dqn-graph", "dqn-pred")
     }
 )
+#: The scaling diagnostic (``-50k-g95nk``): the field-of-view recipe with Kinematics' own numbers
+#: in the rows (``nearest_ahead_scaling`` ``"kinematics"``: world-frame offsets / 200 m and 12 m,
+#: relative velocities / 80 m/s, the ego's world position and velocity, clipped), so that what
+#: still differs from ``dqn-kinematics-50k-g95`` is the graph's 50 m reach against Kinematics'
+#: 200 m. Asks whether the numbers are why the field-of-view graph agent still tailgated.
+RL_AGENTS.update(
+    {
+        f"{name}-50k-g95nk": {
+            **RL_AGENTS[f"{name}-50k-g95n"],
+            "nearest_ahead_scaling": "kinematics",
+        }
+        for name in ("dqn-graph", "dqn-pred")
+    }
+)
 #: The collision-cost lever: a crash costs the learner about what it costs the evaluation. Over
 #: 334 training-time evaluations one collision per episode cost 15.3 of highway-env's return (the
 #: ablation's ``reward_tradeoff``: the decisions an early end forfeits), but at γ 0.8 ending the
@@ -644,6 +676,7 @@ def policy_kwargs(
     relative_velocity: bool = False,
     leader_readout: bool = False,
     nearest_ahead: int | None = None,
+    nearest_ahead_scaling: str = "graph",
 ) -> dict[str, Any]:
     """SB3 ``policy_kwargs`` selecting the features extractor for an observation kind.
 
@@ -651,7 +684,8 @@ def policy_kwargs(
     ``relative_velocity`` and ``leader_readout`` (graph kinds; :class:`TrainAgentConfig`'s
     fields) are stated only when on, so the recipes recorded before they existed read the same.
     ``nearest_ahead`` (graph kinds) selects :class:`agents.extractors.NearestAheadExtractor`
-    with the kinematics agent's ``net_arch``.
+    with the kinematics agent's ``net_arch``; its ``nearest_ahead_scaling`` is stated only when
+    not ``"graph"``.
     """
     # imported here: the run config (and the CLI that reads it) needs neither torch nor SB3
     from agents.extractors import (
@@ -667,22 +701,28 @@ def policy_kwargs(
             ("relative_velocity", relative_velocity),
             ("leader_readout", leader_readout),
             ("nearest_ahead", nearest_ahead is not None),
+            ("nearest_ahead_scaling", nearest_ahead_scaling != "graph"),
         ):
             if on:
                 raise ValueError(f"{name} is a graph kinds' setting; got obs 'kinematics'")
         return {"features_extractor_class": KinematicsExtractor, "net_arch": [256, 256]}
+    if nearest_ahead is None and nearest_ahead_scaling != "graph":
+        raise ValueError("nearest_ahead_scaling is a setting of nearest_ahead's rows")
     if nearest_ahead is not None:
         if relative_velocity or leader_readout:
             raise ValueError(
                 "nearest_ahead replaces the graph extractor; relative_velocity and "
                 "leader_readout are that extractor's settings"
             )
+        rows: dict[str, Any] = {
+            "vehicles": nearest_ahead,
+            "use_predictions": obs == "graph+predictions",
+        }
+        if nearest_ahead_scaling != "graph":
+            rows["scaling"] = nearest_ahead_scaling
         return {
             "features_extractor_class": NearestAheadExtractor,
-            "features_extractor_kwargs": {
-                "vehicles": nearest_ahead,
-                "use_predictions": obs == "graph+predictions",
-            },
+            "features_extractor_kwargs": rows,
             "net_arch": [256, 256],
         }
     extractor: dict[str, Any] = {
@@ -708,6 +748,7 @@ def run_policy_kwargs(config: TrainAgentConfig) -> dict[str, Any]:
         relative_velocity=config.relative_velocity,
         leader_readout=config.leader_readout,
         nearest_ahead=config.nearest_ahead,
+        nearest_ahead_scaling=config.nearest_ahead_scaling,
     )
 
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from agents.extractors import NearestAheadExtractor
+from agents.extractors import KINEMATICS_RANGE, NearestAheadExtractor
 from agents.rl import SHIPPED_AGENTS, TrainAgentConfig
 from agents.rl_config import (
     NEAREST_AHEAD,
@@ -221,3 +221,109 @@ def test_its_rows_are_kinematics_own_vehicles_within_the_graph_radius() -> None:
             break
     env.close()
     assert compared >= 12
+
+
+def test_kinematics_scaling_gives_kinematics_own_numbers_within_the_graph_radius() -> None:
+    """``nearest_ahead_scaling="kinematics"``: on the training env every column of the rows is
+    the number highway-env's Kinematics computes — the ego row too — for the vehicles it lists
+    within 45 m (the graph's 50 m radius bounds what the rows can hold)."""
+    config = rl_agent_config("dqn-graph-50k-g95nk")
+    kwargs = {**config.env_kwargs(), "inner_observation": True, "predictor": "cv"}
+    env = gym.make(config.env_id, **kwargs)
+    obs, _ = env.reset(seed=3)
+    inner = env.unwrapped.observation_type
+    ranges = inner.features_range  # set by the first observation
+    assert ranges["x"][1] == KINEMATICS_RANGE["x"] and ranges["y"][1] == KINEMATICS_RANGE["y"]
+    assert ranges["vx"][1] == KINEMATICS_RANGE["v"] == ranges["vy"][1]
+    extractor = NearestAheadExtractor(
+        env.observation_space, vehicles=inner.vehicles_count - 1, scaling="kinematics"
+    )
+    assert (
+        extractor.row_width == 5 + 2 * extractor._observation_space[spec.PREDICTIONS].shape[1] + 1
+    )
+    compared = 0
+    for step in range(14):
+        rows = extractor({k: torch.as_tensor(v)[None] for k, v in obs.items()})
+        rows = rows.reshape(inner.vehicles_count, -1)[:, :5].numpy()
+        kin = obs[spec.INNER]
+        np.testing.assert_allclose(rows[0], kin[0], atol=1e-4)  # the ego row
+        for ours, theirs in zip(rows[1:], kin[1:], strict=True):
+            if not theirs[0] or abs(theirs[1] * ranges["x"][1]) > 45.0:
+                break  # past Kinematics' last vehicle, or near the graph's radius
+            np.testing.assert_allclose(ours, theirs, atol=1e-4)
+            compared += 1
+        # lane changes now and then: the world and ego frames then differ by the heading
+        obs, _, terminated, truncated, _ = env.step(0 if step % 5 == 2 else 1)
+        if terminated or truncated:
+            break
+    env.close()
+    assert compared >= 12
+
+
+def test_kinematics_scaling_rows_are_clipped_world_frame_offsets() -> None:
+    space, obs = _scene()
+    heading = 0.1
+    obs = dict(obs)
+    pose = torch.tensor([[350.0, 8.0, heading]] * 3, dtype=torch.float64)
+    obs[spec.EGO_POSE] = pose
+    rows = NearestAheadExtractor(space, scaling="kinematics", use_predictions=False)(obs)
+    rows = rows.reshape(3, 5, 5)
+    c, s = np.cos(heading), np.sin(heading)
+    # the ego row: presence, world x / 200 clipped to 1, y / 12, velocity (25, 0) turned / 80
+    expected = [1.0, 1.0, 8.0 / 12, 25 * c / 80, 25 * s / 80]
+    np.testing.assert_allclose(rows[0, 0].numpy(), expected, rtol=1e-5)
+    # scene 0's first row, slot 5: 3 m ahead and 4 m left in the ego frame, 24 m/s
+    dx, dy, dvx = 3 * c - 4 * s, 3 * s + 4 * c, -1.0
+    expected = [1.0, dx / 200, dy / 12, dvx * c / 80, dvx * s / 80]
+    np.testing.assert_allclose(rows[0, 1].numpy(), expected, rtol=1e-5)
+    assert torch.count_nonzero(rows[2, 1:]) == 0  # nobody in view
+    far = dict(obs, **{spec.NODES: obs[spec.NODES] * 100.0})
+    assert NearestAheadExtractor(space, scaling="kinematics")(far).abs().max() <= 100.0
+    table = NearestAheadExtractor(space, scaling="kinematics", use_predictions=False)(far)
+    assert table.abs().max() <= 1.0  # Kinematics clips
+
+
+def test_kinematics_scaling_is_a_setting_of_the_rows_only() -> None:
+    kwargs = policy_kwargs("graph", nearest_ahead=4, nearest_ahead_scaling="kinematics")
+    assert kwargs["features_extractor_kwargs"]["scaling"] == "kinematics"
+    assert "scaling" not in policy_kwargs("graph", nearest_ahead=4)["features_extractor_kwargs"]
+    for kind in ("dqn-graph", "dqn-pred"):
+        assert RL_AGENTS[f"{kind}-50k-g95nk"] == {
+            **RL_AGENTS[f"{kind}-50k-g95n"],
+            "nearest_ahead_scaling": "kinematics",
+        }
+    config = rl_agent_config("dqn-pred-50k-g95nk")
+    assert run_policy_kwargs(config)["features_extractor_kwargs"] == {
+        "vehicles": 4,
+        "use_predictions": True,
+        "scaling": "kinematics",
+    }
+    with pytest.raises(ValueError, match="nearest_ahead_scaling is a setting of nearest_ahead"):
+        TrainAgentConfig(obs="graph", nearest_ahead_scaling="kinematics")
+    with pytest.raises(ValueError, match="nearest_ahead_scaling must be 'graph' or 'kinematics'"):
+        TrainAgentConfig(obs="graph", nearest_ahead=4, nearest_ahead_scaling="raw")
+    with pytest.raises(ValueError, match="nearest_ahead is a setting of the graph kinds"):
+        TrainAgentConfig(obs="kinematics", nearest_ahead=4, nearest_ahead_scaling="kinematics")
+    with pytest.raises(ValueError, match="nearest_ahead_scaling is a graph kinds' setting"):
+        policy_kwargs("kinematics", nearest_ahead_scaling="kinematics")
+    with pytest.raises(ValueError, match="nearest_ahead_scaling is a setting of nearest_ahead"):
+        policy_kwargs("graph", nearest_ahead_scaling="kinematics")
+    with pytest.raises(ValueError, match="scaling must be one of"):
+        NearestAheadExtractor(_scene()[0], scaling="raw")
+    args = build_parser().parse_args(
+        [
+            "train-agent",
+            "--out",
+            "o",
+            "--nearest-ahead",
+            "4",
+            "--nearest-ahead-scaling",
+            "kinematics",
+        ]
+    )
+    assert args.nearest_ahead_scaling == "kinematics"
+    # the recipes recorded before the field read the same
+    recorded = json.loads((SHIPPED_AGENTS / "dqn-pred-50k-g95n" / "config.json").read_text())
+    config = TrainAgentConfig.from_dict(recorded["config"])
+    assert config.nearest_ahead_scaling == "graph"
+    assert recorded["policy_kwargs"] == json.loads(json.dumps(describe_policy_kwargs(config)))
