@@ -86,7 +86,8 @@ COMPARISONS = (
 #: "-50k-g95rv" the γ 0.95 graph kinds with the closing speed in their extractor's input,
 #: "-50k-g95rl" those with the vehicle ahead in the ego's lane in its read-out too, "-50k-g95n"
 #: the γ 0.95 graph kinds through Kinematics' field of view and read-out (the graph's nearest
-#: vehicles ahead at fixed rows; agents.rl_config.NEAREST_AHEAD). Every
+#: vehicles ahead at fixed rows; agents.rl_config.NEAREST_AHEAD), "-50k-g95nk" the same rows with
+#: Kinematics' own numbers (``nearest_ahead_scaling`` "kinematics": one seed, a diagnostic). Every
 #: comparison is made within a variant; across variants, each kind against itself changed one
 #: step (:data:`VARIANT_STEPS`).
 VARIANTS = (
@@ -101,11 +102,13 @@ VARIANTS = (
     "-50k-g95rv",
     "-50k-g95rl",
     "-50k-g95n",
+    "-50k-g95nk",
 )
 #: (from, to): trained longer; then at a longer discount horizon, with a collision cost, or with
 #: the stabilised learner; then its validated snapshot instead of its final model (and the two
 #: together, against the plain recipe's final model); the γ 0.95 recipe with the speed band or
-#: the closing speed; the closing-speed recipe with the leader read-out.
+#: the closing speed, or through the nearest rows ahead; those rows with Kinematics' numbers; the
+#: closing-speed recipe with the leader read-out.
 VARIANT_STEPS = (
     ("", "-50k"),
     ("-50k", "-50k-g95"),
@@ -118,6 +121,7 @@ VARIANT_STEPS = (
     ("-50k-g95", "-50k-g95rv"),
     ("-50k-g95rv", "-50k-g95rl"),
     ("-50k-g95", "-50k-g95n"),
+    ("-50k-g95n", "-50k-g95nk"),
 )
 #: (base, other) across variants and kinds at once, where the question needs it: the goal's
 #: "beats dqn-kinematics" for the agents of a variant without a kinematics agent of its own,
@@ -145,6 +149,8 @@ CROSS_VARIANT = (
     ("dqn-kinematics-50k-g95", "dqn-pred-oracle-50k-g95rv"),
     ("dqn-kinematics-50k-g95", "dqn-pred-50k-g95n"),
     ("dqn-kinematics-50k-g95", "dqn-graph-50k-g95n"),
+    ("dqn-kinematics-50k-g95", "dqn-pred-50k-g95nk"),
+    ("dqn-kinematics-50k-g95", "dqn-graph-50k-g95nk"),
 )
 
 #: The recipes :func:`pooled` pools: every 5·10⁴-step recipe whose agents are independent
@@ -152,7 +158,7 @@ CROSS_VARIANT = (
 #: ``-50k-g95v`` re-use the runs of ``-50k-st`` and ``-50k-g95``: counting both would count one
 #: run twice) and the 2·10⁴-step agents (under the issue's 5·10⁴-step budget). Fixed before the
 #: third training seeds of ``-50k-g95rv`` and ``-50k-g95rl`` were swept; ``-50k-g95n`` (the same
-#: definition) added before its first run.
+#: definition) added before its first run, as ``-50k-g95nk`` before its own.
 POOLED_RECIPES = (
     "-50k",
     "-50k-c12",
@@ -162,6 +168,7 @@ POOLED_RECIPES = (
     "-50k-g95rv",
     "-50k-g95rl",
     "-50k-g95n",
+    "-50k-g95nk",
 )
 #: (base, other) pooled across :data:`POOLED_RECIPES`, each pair within one recipe: what
 #: predictions add to the graph, and the goal's "beats dqn-kinematics" (where a recipe has a
