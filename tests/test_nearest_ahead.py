@@ -278,9 +278,9 @@ def test_kinematics_scaling_rows_are_clipped_world_frame_offsets() -> None:
     np.testing.assert_allclose(rows[0, 1].numpy(), expected, rtol=1e-5)
     assert torch.count_nonzero(rows[2, 1:]) == 0  # nobody in view
     far = dict(obs, **{spec.NODES: obs[spec.NODES] * 100.0})
-    assert NearestAheadExtractor(space, scaling="kinematics")(far).abs().max() <= 100.0
     table = NearestAheadExtractor(space, scaling="kinematics", use_predictions=False)(far)
-    assert table.abs().max() <= 1.0  # Kinematics clips
+    assert table.abs().max() <= 1.0  # Kinematics clips: scene 0, row 1 closes at 100 m/s
+    assert table.reshape(3, 5, 5)[0, 1, 3] == -1.0 and table.reshape(3, 5, 5)[0, 0, 3] == 1.0
 
 
 def test_kinematics_scaling_is_a_setting_of_the_rows_only() -> None:
