@@ -327,3 +327,37 @@ def test_kinematics_scaling_is_a_setting_of_the_rows_only() -> None:
     config = TrainAgentConfig.from_dict(recorded["config"])
     assert config.nearest_ahead_scaling == "graph"
     assert recorded["policy_kwargs"] == json.loads(json.dumps(describe_policy_kwargs(config)))
+
+
+@pytest.mark.slow
+def test_the_slot_limit_leaves_no_vehicle_kinematics_lists_out_of_the_rows() -> None:
+    """At the training env's densest draw (30 vehicles, density 2.5) the graph's 16 slots still
+    hold every vehicle Kinematics lists within 45 m: the rows lose none of them to the slot
+    limit (Kinematics' reach beyond the graph's radius is the difference left)."""
+    config = rl_agent_config("dqn-graph-50k-g95n")
+    kwargs = {
+        **config.env_kwargs(),
+        "inner_observation": True,
+        "predictor": "cv",
+        "vehicles_count": (30, 30),
+        "vehicles_density": (2.5, 2.5),
+    }
+    env = gym.make(config.env_id, **kwargs)
+    extractor = NearestAheadExtractor(env.observation_space, vehicles=4)
+    listed = missing = 0
+    for episode in range(2):
+        obs, _ = env.reset(seed=100 + episode)
+        x_range = env.unwrapped.observation_type.features_range["x"][1]
+        for _ in range(30):
+            rows = extractor({k: torch.as_tensor(v)[None] for k, v in obs.items()})
+            rows = rows.reshape(5, -1).numpy()
+            ours = [row[1] * 50.0 for row in rows[1:] if row[0]]
+            for theirs in obs[spec.INNER][1:]:
+                if theirs[0] and abs(theirs[1] * x_range) <= 45.0:
+                    listed += 1
+                    missing += not any(abs(theirs[1] * x_range - x) <= 0.5 for x in ours)
+            obs, _, terminated, truncated, _ = env.step(1)
+            if terminated or truncated:
+                break
+    env.close()
+    assert listed >= 100 and missing == 0
