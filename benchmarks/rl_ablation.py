@@ -1131,6 +1131,36 @@ def shipped_runs(
     return dict(runs)
 
 
+def road_mismatch(folders: Iterable[Path]) -> str | None:
+    """Why ``folders`` cannot be pooled: two sweeps that ran one env id with other settings.
+
+    Episodes pair by (env, density, episode) across folders, so a folder whose env table (its
+    ``config.json``: lanes, vehicle count, duration …) differs for the same env id would pair a
+    3-lane road's episode k with a 4-lane road's under one cell. ``None`` when they agree (or
+    a folder has no ``config.json`` to say: its rows are taken as they are).
+    """
+    seen: dict[str, tuple[Path, dict]] = {}
+    for folder in folders:
+        path = folder / "config.json"
+        if not path.is_file():
+            continue
+        envs = json.loads(path.read_text()).get("config", {}).get("envs", {})
+        for env, settings in envs.items():
+            if env not in seen:
+                seen[env] = (folder, settings)
+                continue
+            first, known = seen[env]
+            if settings != known:
+                keys = sorted(k for k in {*settings, *known} if settings.get(k) != known.get(k))
+                differ = ", ".join(f"{k} {known.get(k)!r} vs {settings.get(k)!r}" for k in keys)
+                return (
+                    f"{first} and {folder} ran {env} with other settings ({differ}): their "
+                    "episodes are other traffic and do not pair; run the ablation on each road "
+                    "separately (another --out)"
+                )
+    return None
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument(
@@ -1153,6 +1183,9 @@ def main() -> None:
         if not path.is_file():
             parser.error(f"{path} does not exist: each folder must be a sweep's output")
         rows += read_episodes(path)
+    mismatch = road_mismatch(args.folders)
+    if mismatch:
+        parser.error(mismatch)
     result = ablation(rows, drop_crashed_at_start=not args.keep_warmup_crashes)
     result["sweep"] = [str(folder) for folder in args.folders]
     kinds = {kind for cell in result["cells"] for kind in cell["kinds"]}

@@ -251,6 +251,30 @@ def test_main_names_a_folder_that_is_not_a_sweep(ablation, tmp_path, monkeypatch
     assert "nothing/episodes.csv does not exist" in capsys.readouterr().err
 
 
+def test_main_refuses_to_pair_sweeps_of_one_env_on_other_roads(
+    ablation, tmp_path, monkeypatch, capsys
+):
+    import json
+    import sys
+
+    header = "env,agent,density,episode,status\n"
+    for name, lanes in (("four", None), ("same", None), ("three", 3)):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "episodes.csv").write_text(header)
+        envs = {"highway-interactive-v0": {"vehicles_count": 20, "duration": 30}}
+        if lanes:
+            envs["highway-interactive-v0"]["lanes_count"] = lanes
+        (tmp_path / name / "config.json").write_text(json.dumps({"config": {"envs": envs}}))
+    folders = [tmp_path / "four", tmp_path / "same", tmp_path / "three"]
+    assert ablation.road_mismatch(folders[:2]) is None
+    message = ablation.road_mismatch(folders)
+    assert "four" in message and "three" in message and "lanes_count None vs 3" in message
+    monkeypatch.setattr(sys, "argv", ["rl_ablation", *map(str, folders)])
+    with pytest.raises(SystemExit):
+        ablation.main()
+    assert "do not pair" in capsys.readouterr().err
+
+
 def test_episodes_begun_crashed_are_left_out_for_every_agent(ablation) -> None:
     rows = _rows({"dqn-graph-s0": [1, 0, 1], "dqn-pred-s0": [1, 0, 0]})
     for row in rows:  # episode 0: both began crashed (a warm-up crash); episode 2 a later one
