@@ -50,13 +50,14 @@ __all__ = ["GraphPredictionExtractor", "KinematicsExtractor", "NearestAheadExtra
 
 _POSITION_SCALE = 50.0  # [m] the sensing radius
 _SPEED_SCALE = 30.0  # [m/s]
+_LANE_WIDTH = 4.0  # [m] highway-env's StraightLane.DEFAULT_WIDTH
 _LANE_HALF_WIDTH = 2.0  # [m] half of highway-env's lane width (StraightLane.DEFAULT_WIDTH, 4 m)
 _LATERAL_SCALE = 10.0  # [m] two and a half lanes: adjacent lanes 0.4 apart
 _BEHIND = 10.0  # [m] Kinematics' see_behind=False keeps vehicles up to 2 × 5 m (length) behind
 #: highway-env's Kinematics normalisation (``normalize`` and ``clip`` on, its default
 #: ``features_range``) on the RL training road (highway-fast's 3 lanes): x within ±5 × 40 m/s
 #: (``Vehicle.MAX_SPEED``), y within ± lane width × lanes, velocities within ±2 × 40 m/s.
-KINEMATICS_RANGE = {"x": 200.0, "y": 4.0 * 3, "v": 80.0}
+KINEMATICS_RANGE = {"x": 200.0, "y": _LANE_WIDTH * 3, "v": 80.0}
 SCALINGS = ("graph", "kinematics")
 
 
@@ -204,17 +205,19 @@ class NearestAheadExtractor(BaseFeaturesExtractor):
     from the ego in the world frame x / 200 m, y / 12 m, the velocity minus the ego's / 80 m/s,
     each clipped to [−1, 1], and the ego row presence, its world x / 200 m and y / 12 m and its
     velocity / 80 m/s, clipped (:data:`KINEMATICS_RANGE`: the 3-lane training road's ranges) —
-    Kinematics' own rows as far as the graph's sensing radius reaches. With ``use_predictions``
-    each row also holds the slot's predicted motion (each future position minus its position
-    now, ego frame, / 50 m) and its prediction flag, zero for the ego. The policy's MLP
-    (``net_arch`` [256, 256], as the kinematics agent's) does the rest, as it does on Kinematics'
-    flattened rows.
+    Kinematics' own rows as far as the graph's sensing radius reaches; ``lanes`` sets the y
+    range (highway-env's: 4 m per lane of the road, 12 m on the 3-lane training road). With
+    ``use_predictions`` each row also holds the slot's predicted motion (each future position
+    minus its position now, ego frame, / 50 m) and its prediction flag, zero for the ego. The
+    policy's MLP (``net_arch`` [256, 256], as the kinematics agent's) does the rest, as it does
+    on Kinematics' flattened rows.
 
     Args:
         observation_space: the wrapper's Dict space.
         vehicles: rows besides the ego's (Kinematics' ``vehicles_count`` 5 is the ego and 4).
         use_predictions: add the predicted-motion columns (``graph+predictions``).
         scaling: ``"graph"`` or ``"kinematics"``, the rows' numbers (above).
+        lanes: ``scaling`` ``"kinematics"``: the lanes of the road trained on (the y range).
     """
 
     BASE_COLUMNS = 7
@@ -226,8 +229,11 @@ class NearestAheadExtractor(BaseFeaturesExtractor):
         vehicles: int = 4,
         use_predictions: bool = True,
         scaling: str = "graph",
+        lanes: int = 3,
     ) -> None:
         _check_keys("NearestAheadExtractor", observation_space)
+        if isinstance(lanes, bool) or not isinstance(lanes, int) or lanes < 1:
+            raise ValueError(f"lanes must be a positive integer; got {lanes!r}")
         if isinstance(vehicles, bool) or not isinstance(vehicles, int) or vehicles < 1:
             raise ValueError(f"vehicles must be a positive integer; got {vehicles!r}")
         if scaling not in SCALINGS:
@@ -239,6 +245,7 @@ class NearestAheadExtractor(BaseFeaturesExtractor):
         self.vehicles = vehicles
         self.use_predictions = use_predictions
         self.scaling = scaling
+        self.lanes = lanes
         self.row_width = row
 
     def nearest(self, obs: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
@@ -265,7 +272,8 @@ class NearestAheadExtractor(BaseFeaturesExtractor):
         picked = torch.gather(nodes[:, 1:], 1, index[..., None].expand(-1, -1, nodes.shape[-1]))
         flag = has.float()[..., None]
         if self.scaling == "kinematics":
-            others, ego = self._kinematics_rows(obs, picked, ego_velocity, flag)
+            span = {**KINEMATICS_RANGE, "y": _LANE_WIDTH * self.lanes}
+            others, ego = self._kinematics_rows(obs, picked, ego_velocity, flag, span)
         else:
             others = [
                 flag,
@@ -293,6 +301,7 @@ class NearestAheadExtractor(BaseFeaturesExtractor):
         picked: torch.Tensor,
         ego_velocity: torch.Tensor,
         flag: torch.Tensor,
+        span: dict[str, float] = KINEMATICS_RANGE,
     ) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
         """The rows' base columns as Kinematics computes them: world frame, its ranges, clipped."""
         pose = obs[spec.EGO_POSE].float()  # [B, 3]: world x, y, heading
@@ -302,7 +311,6 @@ class NearestAheadExtractor(BaseFeaturesExtractor):
             x, y = xy[..., :1], xy[..., 1:2]
             return torch.cat([cos * x - sin * y, sin * x + cos * y], -1)
 
-        span = KINEMATICS_RANGE
         position = picked.new_tensor([span["x"], span["y"]])
         offset = world(picked[..., :2]) / position
         closing = world(picked[..., 2:4] - ego_velocity) / span["v"]

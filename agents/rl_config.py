@@ -161,6 +161,14 @@ class TrainAgentConfig:
     velocities / 80 m/s, the ego row its world position and velocity, all clipped to [−1, 1];
     :data:`agents.extractors.KINEMATICS_RANGE`), so that only the graph's 50 m reach differs
     from the kinematics agent's rows."""
+    lanes_count: int | None = None
+    """The training road's lanes (highway-env's ``lanes_count``); None: the training id's own
+    (highway-fast-v0's 3 for the ``-fast`` ids, highway-v0's 4 for the others). The study's
+    ``highway-interactive-v0`` has 4: with 4 here an agent trains on the road it is evaluated
+    on (highway-env normalises Kinematics' lateral column by the road's width, so the kinematics
+    agent's inputs otherwise shift between training and the study;
+    ``benchmarks/results/rl/stopping-rule-lanes3.md``). ``nearest_ahead_scaling`` "kinematics"
+    follows it (its y range is 4 m per lane)."""
     device: str = "cpu"
     """Torch device of the policy: ``cpu`` or ``cuda``."""
     env_id: str = DEFAULT_ENV_ID
@@ -236,6 +244,11 @@ class TrainAgentConfig:
             if not math.isfinite(limit):
                 raise ValueError(f"oracle_range must be finite (None: the whole road); got {limit}")
             self.oracle_range = float(limit)
+        lanes = self.lanes_count
+        if lanes is not None and (
+            isinstance(lanes, bool) or not isinstance(lanes, int) or lanes < 1
+        ):
+            raise ValueError(f"lanes_count must be a positive integer or None; got {lanes!r}")
         redraws = self.warmup_redraws
         if isinstance(redraws, bool) or not isinstance(redraws, int) or redraws < 0:
             raise ValueError(f"warmup_redraws must be an integer >= 0; got {redraws!r}")
@@ -350,8 +363,11 @@ class TrainAgentConfig:
         it): ``cv`` for the kinds that read no predictions, as it always was.
         """
         predictor = self.predictor if self.obs == "graph+predictions" else "cv"
+        road = {"duration": self.duration}
+        if self.lanes_count is not None:
+            road["lanes_count"] = self.lanes_count
         kwargs: dict[str, Any] = {
-            "config": {**copy.deepcopy(AGENT_ENV_CONFIG), "duration": self.duration},
+            "config": {**copy.deepcopy(AGENT_ENV_CONFIG), **road},
             "predictor": predictor,
             "vehicles_count": self.vehicles_count,
             "vehicles_density": self.vehicles_density,
@@ -440,6 +456,7 @@ LEGACY_FIELDS: dict[str, Any] = {
     "nearest_ahead": None,
     "nearest_ahead_scaling": "graph",
     "oracle_range": None,
+    "lanes_count": None,
     "learning_rate_final": None,
     "double_q": False,
     "target_update_interval": None,
@@ -677,6 +694,7 @@ def policy_kwargs(
     leader_readout: bool = False,
     nearest_ahead: int | None = None,
     nearest_ahead_scaling: str = "graph",
+    lanes: int = 3,
 ) -> dict[str, Any]:
     """SB3 ``policy_kwargs`` selecting the features extractor for an observation kind.
 
@@ -685,7 +703,8 @@ def policy_kwargs(
     fields) are stated only when on, so the recipes recorded before they existed read the same.
     ``nearest_ahead`` (graph kinds) selects :class:`agents.extractors.NearestAheadExtractor`
     with the kinematics agent's ``net_arch``; its ``nearest_ahead_scaling`` is stated only when
-    not ``"graph"``.
+    not ``"graph"``, and with ``"kinematics"`` the training road's ``lanes`` (the y range) only
+    when not highway-fast's 3.
     """
     # imported here: the run config (and the CLI that reads it) needs neither torch nor SB3
     from agents.extractors import (
@@ -720,6 +739,8 @@ def policy_kwargs(
         }
         if nearest_ahead_scaling != "graph":
             rows["scaling"] = nearest_ahead_scaling
+            if lanes != 3:
+                rows["lanes"] = lanes
         return {
             "features_extractor_class": NearestAheadExtractor,
             "features_extractor_kwargs": rows,
@@ -749,7 +770,19 @@ def run_policy_kwargs(config: TrainAgentConfig) -> dict[str, Any]:
         leader_readout=config.leader_readout,
         nearest_ahead=config.nearest_ahead,
         nearest_ahead_scaling=config.nearest_ahead_scaling,
+        lanes=training_lanes(config),
     )
+
+
+def training_lanes(config: TrainAgentConfig) -> int:
+    """The lanes of a run's training road: ``lanes_count``, or its id's own (3 where unknown)."""
+    if config.lanes_count is not None:
+        return config.lanes_count
+    from scalenet_sim.evaluation.config import env_defaults
+
+    short = config.env_id.removeprefix(f"{NAMESPACE}/")
+    defaults = env_defaults(short, base_of_wrappers=True) or {}
+    return int(defaults.get("lanes_count", 3))
 
 
 #: The algorithm arguments of each algorithm besides ``learning_rate`` and ``gamma``.
