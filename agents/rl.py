@@ -986,6 +986,18 @@ class SB3Agent(BaseAgent):
                     f"{ {k: s.shape for k, s in expected.spaces.items()} }; this env gives "
                     f"{getattr(got, 'spaces', got)}"
                 )
+        trained = self.run_config.graph_radius
+        if trained is not None:
+            try:
+                sensed = float(env.get_wrapper_attr("radius"))
+            except AttributeError:
+                sensed = None
+            if sensed is not None and sensed != trained:
+                raise ValueError(
+                    f"agent {self.name!r} was trained on graphs of the vehicles within "
+                    f"{trained:g} m (graph_radius); this env senses {sensed:g} m: give the "
+                    f"sweep radius = {trained:g}"
+                )
 
     def act(self, observation: Any, info: dict) -> int:
         """The policy's deterministic action (on the keys the policy was trained on)."""

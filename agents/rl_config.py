@@ -169,6 +169,12 @@ class TrainAgentConfig:
     agent's inputs otherwise shift between training and the study;
     ``benchmarks/results/rl/stopping-rule-lanes3.md``). ``nearest_ahead_scaling`` "kinematics"
     follows it (its y range is 4 m per lane)."""
+    graph_radius: float | None = None
+    """Graph kinds only: the training envs' sensing radius [m] (:class:`envs.ScaleNetObservation`'s
+    ``radius``: the graph's nodes are the vehicles this close to the ego); None: the wrapper's 50
+    m. A sweep of such an agent must sense as far (its ``radius``): the study's sweeps use 50 m.
+    With ``nearest_ahead`` and ``nearest_ahead_scaling`` "kinematics", 200 m gives the rows
+    Kinematics' own reach (``x`` within ±5 × 40 m/s)."""
     device: str = "cpu"
     """Torch device of the policy: ``cpu`` or ``cuda``."""
     env_id: str = DEFAULT_ENV_ID
@@ -244,6 +250,18 @@ class TrainAgentConfig:
             if not math.isfinite(limit):
                 raise ValueError(f"oracle_range must be finite (None: the whole road); got {limit}")
             self.oracle_range = float(limit)
+        radius = self.graph_radius
+        if radius is not None:
+            if isinstance(radius, bool) or not isinstance(radius, int | float):
+                raise ValueError(f"graph_radius must be a distance > 0 [m] or None; got {radius!r}")
+            if not math.isfinite(radius) or radius <= 0:
+                raise ValueError(f"graph_radius must be a finite distance > 0 [m]; got {radius!r}")
+            if self.obs == "kinematics":
+                raise ValueError(
+                    "graph_radius is the graph kinds' sensing radius; the kinematics agent reads "
+                    "highway-env's own rows (got obs 'kinematics')"
+                )
+            self.graph_radius = float(radius)
         lanes = self.lanes_count
         if lanes is not None and (
             isinstance(lanes, bool) or not isinstance(lanes, int) or lanes < 1
@@ -382,6 +400,8 @@ class TrainAgentConfig:
             kwargs["warmup_redraws"] = self.warmup_redraws
         if self.oracle_range is not None:
             kwargs["oracle_range"] = self.oracle_range
+        if self.graph_radius is not None:
+            kwargs["radius"] = self.graph_radius
         return kwargs
 
 
@@ -457,6 +477,7 @@ LEGACY_FIELDS: dict[str, Any] = {
     "nearest_ahead_scaling": "graph",
     "oracle_range": None,
     "lanes_count": None,
+    "graph_radius": None,
     "learning_rate_final": None,
     "double_q": False,
     "target_update_interval": None,
@@ -591,6 +612,22 @@ RL_AGENTS.update(
         f"{name}-50k-g95nk": {
             **RL_AGENTS[f"{name}-50k-g95n"],
             "nearest_ahead_scaling": "kinematics",
+        }
+        for name in ("dqn-graph", "dqn-pred")
+    }
+)
+#: The reach diagnostic (``-50k-g95nk200``): the scaling diagnostic's rows out to Kinematics' own
+#: reach (``graph_radius`` 200 m: the graph's nodes are the vehicles within 200 m, so its four
+#: nearest vehicles ahead are the ones Kinematics lists, wherever they are), so that the rows are
+#: Kinematics' rows and only the path they take to the policy differs from
+#: ``dqn-kinematics-50k-g95``. Asks whether the graph's 50 m reach is why the graph agent still
+#: tailgated (benchmarks/results/rl/stopping-rule-50k-g95nk200.md). Its sweeps sense 200 m too.
+NEAREST_AHEAD_REACH = 200.0
+RL_AGENTS.update(
+    {
+        f"{name}-50k-g95nk200": {
+            **RL_AGENTS[f"{name}-50k-g95nk"],
+            "graph_radius": NEAREST_AHEAD_REACH,
         }
         for name in ("dqn-graph", "dqn-pred")
     }

@@ -87,7 +87,8 @@ COMPARISONS = (
 #: "-50k-g95rl" those with the vehicle ahead in the ego's lane in its read-out too, "-50k-g95n"
 #: the γ 0.95 graph kinds through Kinematics' field of view and read-out (the graph's nearest
 #: vehicles ahead at fixed rows; agents.rl_config.NEAREST_AHEAD), "-50k-g95nk" the same rows with
-#: Kinematics' own numbers (``nearest_ahead_scaling`` "kinematics": one seed, a diagnostic). Every
+#: Kinematics' own numbers (``nearest_ahead_scaling`` "kinematics": one seed, a diagnostic),
+#: "-50k-g95nk200" those rows out to Kinematics' 200 m reach (``graph_radius``: one seed). Every
 #: comparison is made within a variant; across variants, each kind against itself changed one
 #: step (:data:`VARIANT_STEPS`).
 VARIANTS = (
@@ -103,6 +104,7 @@ VARIANTS = (
     "-50k-g95rl",
     "-50k-g95n",
     "-50k-g95nk",
+    "-50k-g95nk200",
 )
 #: (from, to): trained longer; then at a longer discount horizon, with a collision cost, or with
 #: the stabilised learner; then its validated snapshot instead of its final model (and the two
@@ -122,6 +124,7 @@ VARIANT_STEPS = (
     ("-50k-g95rv", "-50k-g95rl"),
     ("-50k-g95", "-50k-g95n"),
     ("-50k-g95n", "-50k-g95nk"),
+    ("-50k-g95nk", "-50k-g95nk200"),
 )
 #: (base, other) across variants and kinds at once, where the question needs it: the goal's
 #: "beats dqn-kinematics" for the agents of a variant without a kinematics agent of its own,
@@ -151,6 +154,8 @@ CROSS_VARIANT = (
     ("dqn-kinematics-50k-g95", "dqn-graph-50k-g95n"),
     ("dqn-kinematics-50k-g95", "dqn-pred-50k-g95nk"),
     ("dqn-kinematics-50k-g95", "dqn-graph-50k-g95nk"),
+    ("dqn-kinematics-50k-g95", "dqn-pred-50k-g95nk200"),
+    ("dqn-kinematics-50k-g95", "dqn-graph-50k-g95nk200"),
 )
 
 #: The recipes :func:`pooled` pools: every 5·10⁴-step recipe whose agents are independent
@@ -158,7 +163,8 @@ CROSS_VARIANT = (
 #: ``-50k-g95v`` re-use the runs of ``-50k-st`` and ``-50k-g95``: counting both would count one
 #: run twice) and the 2·10⁴-step agents (under the issue's 5·10⁴-step budget). Fixed before the
 #: third training seeds of ``-50k-g95rv`` and ``-50k-g95rl`` were swept; ``-50k-g95n`` (the same
-#: definition) added before its first run, as ``-50k-g95nk`` before its own.
+#: definition) added before its first run, as ``-50k-g95nk`` before its own. ``-50k-g95nk200``
+#: (the reach diagnostic, its graph kind only) is not pooled: fixed before its run.
 POOLED_RECIPES = (
     "-50k",
     "-50k-c12",

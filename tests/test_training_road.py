@@ -1,8 +1,9 @@
-"""``TrainAgentConfig.lanes_count``: training on the road the study evaluates on (issue 16)."""
+"""The training road and reach: ``TrainAgentConfig.lanes_count`` and ``graph_radius`` (issue 16)."""
 
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import gymnasium as gym
 import numpy as np
@@ -114,3 +115,65 @@ def test_on_four_lanes_the_kinematics_rows_are_kinematics_own() -> None:
             break
     env.close()
     assert compared >= 12 and beside >= 3
+
+
+def test_the_graph_radius_reaches_the_training_env_and_is_refused_where_it_means_nothing() -> None:
+    config = TrainAgentConfig(algo="dqn", obs="graph", graph_radius=200, **TINY)
+    assert config.env_kwargs()["radius"] == 200.0
+    env = gym.make(config.env_id, **config.env_kwargs())
+    try:
+        assert env.get_wrapper_attr("radius") == 200.0
+    finally:
+        env.close()
+    assert "radius" not in TrainAgentConfig(algo="dqn", obs="graph").env_kwargs()
+    with pytest.raises(ValueError, match="graph_radius is the graph kinds' sensing radius"):
+        TrainAgentConfig(algo="dqn", obs="kinematics", graph_radius=200)
+    for bad in (0, -5.0, float("inf"), True, "200"):
+        with pytest.raises(ValueError, match="graph_radius must be a"):
+            TrainAgentConfig(algo="dqn", obs="graph", graph_radius=bad)
+    reach = rl_agent_config("dqn-graph-50k-g95nk200")
+    assert reach.graph_radius == 200.0 and reach.nearest_ahead_scaling == "kinematics"
+    assert rl_agent_config("dqn-graph-50k-g95nk").graph_radius is None
+    args = build_parser().parse_args(["train-agent", "--out", "o", "--graph-radius", "200"])
+    assert args.graph_radius == 200.0
+
+
+def test_an_agent_trained_on_a_wider_graph_refuses_an_env_that_senses_less() -> None:
+    from agents.rl import load_shipped
+
+    agent = load_shipped("dqn-graph-50k-g95nk")
+    env = gym.make("scalenet_sim/highway-interactive-v0", predictor="cv")
+    try:
+        agent.attach(env)  # trained at the wrapper's 50 m, and this env senses 50 m
+        agent.run_config = replace(agent.run_config, graph_radius=200.0)
+        with pytest.raises(ValueError, match="this env senses 50 m: give the sweep radius = 200"):
+            agent.attach(env)
+    finally:
+        env.close()
+
+
+def test_at_200_m_the_rows_are_kinematics_rows_at_every_distance() -> None:
+    """The reach diagnostic's premise: with ``graph_radius`` 200 the rows hold every vehicle
+    Kinematics lists, in its order and with its numbers, however far (no 45 m cut-off)."""
+    config = rl_agent_config("dqn-graph-50k-g95nk200")
+    config = replace(config, vehicles_count=(10, 10), vehicles_density=(0.5, 0.5))
+    kwargs = {**config.env_kwargs(), "inner_observation": True, "predictor": "cv"}
+    env = gym.make(config.env_id, **kwargs)
+    obs, _ = env.reset(seed=2)
+    inner = env.unwrapped.observation_type
+    extractor = NearestAheadExtractor(
+        env.observation_space, vehicles=inner.vehicles_count - 1, scaling="kinematics"
+    )
+    compared = far = 0
+    for step in range(16):
+        table = extractor({k: torch.as_tensor(v)[None] for k, v in obs.items()})
+        table = table.reshape(inner.vehicles_count, -1)[:, :5].numpy()
+        np.testing.assert_allclose(table, obs[spec.INNER], atol=1e-4)  # every row, empty ones too
+        listed = obs[spec.INNER][1:]
+        compared += int(listed[:, 0].sum())
+        far += int(((np.abs(listed[:, 1]) * 200.0 > 50.0) & (listed[:, 0] > 0)).sum())
+        obs, _, terminated, truncated, _ = env.step(0 if step % 5 == 2 else 1)
+        if terminated or truncated:
+            break
+    env.close()
+    assert compared >= 20 and far >= 5  # vehicles past the 50 m the study's graph senses
