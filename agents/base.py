@@ -67,6 +67,10 @@ class BaseAgent:
 
     name = "agent"
     predictor: str | None = None
+    #: The sensing radius [m] the agent's observation needs (an RL agent trained with
+    #: ``graph_radius``); None: any. Optional (not part of :class:`Agent`): the evaluator's
+    #: sweeps sense their ``radius``, and such an agent's ``attach`` refuses another one.
+    radius: float | None = None
 
     def __init__(self) -> None:
         self.env: gym.Env | None = None

@@ -970,6 +970,8 @@ class SB3Agent(BaseAgent):
             self.recipe["env_kwargs"]["predictor"] if self.obs != "kinematics" else None
         )
         self.env_config = copy.deepcopy(AGENT_ENV_CONFIG)
+        #: the sensing radius its graph was built with in training (None: the wrapper's 50 m)
+        self.radius = self.run_config.graph_radius
 
     def attach(self, env: gym.Env) -> None:
         """Check that the env's observation is the one the policy was trained on."""

@@ -19,7 +19,11 @@ SMALL = {"vehicles_count": 8, "duration": 4}
 
 
 def _env(agent: agents.Agent, env_id: str = "scalenet_sim/highway-v0", **config) -> gym.Env:
-    env = gym.make(env_id, predictor=agent.predictor or "cv", config={**agent.env_config, **config})
+    # an agent trained on a wider graph (graph_radius) needs an env that senses as far
+    sensing = {"radius": agent.radius} if getattr(agent, "radius", None) else {}
+    env = gym.make(
+        env_id, predictor=agent.predictor or "cv", config={**agent.env_config, **config}, **sensing
+    )
     agent.attach(env)
     return env
 
