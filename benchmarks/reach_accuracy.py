@@ -66,6 +66,8 @@ def main() -> None:
         "--out", type=Path, default=ROOT / "results" / "reach_accuracy.json", help="JSON report"
     )
     args = parser.parse_args()
+    if args.windows < 1:
+        parser.error(f"--windows must be at least 1; got {args.windows}")
     if args.out.exists():
         raise SystemExit(f"{args.out} exists; give another --out or move it (nothing overwritten)")
     torch.set_num_threads(1)

@@ -83,3 +83,12 @@ def test_remap_refuses_scenes_that_do_not_nest(reach_accuracy):
     near_wrong = [(states[:, [0, 2]], np.ones((16, 2), bool), 0, 2)]
     with pytest.raises(RuntimeError, match="not the 200 m scene's near part"):
         reach_accuracy.remap_near(errors, near_wrong, far, 3)
+
+
+def test_it_refuses_no_windows(reach_accuracy, tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(
+        sys, "argv", ["reach_accuracy.py", "--data", str(tmp_path), "--windows", "0"]
+    )
+    with pytest.raises(SystemExit):
+        reach_accuracy.main()
+    assert "--windows must be at least 1; got 0" in capsys.readouterr().err
