@@ -490,6 +490,7 @@ LEGACY_FIELDS: dict[str, Any] = {
 RL_AGENTS: dict[str, dict[str, Any]] = {
     "ppo": {"algo": "ppo", "obs": "kinematics"},
     "ppo-kinematics": {"algo": "ppo", "obs": "kinematics"},
+    "ppo-graph": {"algo": "ppo", "obs": "graph"},
     "ppo-pred": {"algo": "ppo", "obs": "graph+predictions", "predictor": "scalenet"},
     "dqn-kinematics": {"algo": "dqn", "obs": "kinematics"},
     "dqn-graph": {"algo": "dqn", "obs": "graph"},
@@ -669,6 +670,19 @@ RL_AGENTS.update(
         f"{name}-50k-{variant}": {**RL_AGENTS[f"{name}-50k"], **STABLE_LEARNER}
         for variant in ("st", "stv")
         for name in ("dqn-kinematics", "dqn-graph", "dqn-pred")
+    }
+)
+
+#: The PPO ablation at the issue's budget (``ppo-*-100k-g95``): 10⁵ steps, PPO with highway-env's
+#: documented settings (:data:`ALGO_SETTINGS`, two envs: 256-step rollouts, 10 epochs of 64-sample
+#: minibatches) at the DQN study's discount γ 0.95, the final model. ``ppo-graph`` isolates what
+#: the predicted-motion columns add, as ``dqn-graph`` does; all three read through the same
+#: extractors as their DQN twins (benchmarks/results/rl/stopping-rule-ppo-100k-g95.md).
+PPO_BUDGET = 100_000
+RL_AGENTS.update(
+    {
+        f"{name}-100k-g95": {**RL_AGENTS[name], "total_timesteps": PPO_BUDGET, "gamma": 0.95}
+        for name in ("ppo-kinematics", "ppo-graph", "ppo-pred")
     }
 )
 

@@ -6,6 +6,8 @@
 # comma-separated list of "<agent> <seed>" items, replaces the queue below (its order too);
 # EXTRA adds train-agent arguments to every run (EXTRA="--gamma 0.95": the discount pilot;
 # EXTRA="--collision-penalty 12": the collision-cost runs, shipped with SUFFIX=-50k-c12).
+# The ppo-* names train PPO with its recipe's two envs (dummy: stepped in one process, one
+# thread; the predictor batched across them); LANES sets how many runs train at once (default 2).
 set -u
 runs=${1:-runs/rl}
 steps=${TIMESTEPS:-20000}
@@ -22,11 +24,14 @@ if [ -n "${QUEUE:-}" ]; then
   IFS=, read -r -a queue <<<"$QUEUE"
 fi
 declare -A args=(
-  [dqn-kinematics]="--obs kinematics"
-  [dqn-graph]="--obs graph"
-  [dqn-pred]="--obs graph+predictions --predictor scalenet"
-  [dqn-pred-cv]="--obs graph+predictions --predictor cv"
-  [dqn-pred-oracle]="--obs graph+predictions --predictor oracle"
+  [dqn-kinematics]="--algo dqn --n-envs 1 --obs kinematics"
+  [dqn-graph]="--algo dqn --n-envs 1 --obs graph"
+  [dqn-pred]="--algo dqn --n-envs 1 --obs graph+predictions --predictor scalenet"
+  [dqn-pred-cv]="--algo dqn --n-envs 1 --obs graph+predictions --predictor cv"
+  [dqn-pred-oracle]="--algo dqn --n-envs 1 --obs graph+predictions --predictor oracle"
+  [ppo-kinematics]="--algo ppo --n-envs 2 --obs kinematics"
+  [ppo-graph]="--algo ppo --n-envs 2 --obs graph"
+  [ppo-pred]="--algo ppo --n-envs 2 --obs graph+predictions --predictor scalenet"
 )
 lane() {
   for i in "${!queue[@]}"; do
@@ -39,15 +44,17 @@ lane() {
     [ -f "$out/checkpoint.zip" ] && resume="--resume"
     echo "$(date -u +%FT%TZ) lane $1 start $name seed $seed $resume" >>"$runs/queue.log"
     # shellcheck disable=SC2086
-    scalenet-sim train-agent --out "$out" --algo dqn ${args[$name]} --seed "$seed" \
-      --timesteps "$steps" --n-envs 1 --vec-env dummy --no-progress $resume ${EXTRA:-} \
+    scalenet-sim train-agent --out "$out" ${args[$name]} --seed "$seed" \
+      --timesteps "$steps" --vec-env dummy --no-progress $resume ${EXTRA:-} \
       >>"$runs/$name-s$seed.log" 2>&1
     echo "$(date -u +%FT%TZ) lane $1 end $name seed $seed rc $?" >>"$runs/queue.log"
   done
 }
 rm -rf "$runs"/*.claim
-lane A &
-sleep 5
-lane B &
+lanes=${LANES:-2} names=ABCDEFGH
+for ((l = 0; l < lanes; l++)); do
+  lane "${names:l:1}" &
+  sleep 5
+done
 wait
 rm -rf "$runs"/*.claim
