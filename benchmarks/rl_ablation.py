@@ -74,6 +74,8 @@ COMPARISONS = (
     ("dqn-pred-cv", "dqn-pred"),
     ("dqn-pred", "dqn-pred-oracle"),
     ("dqn-graph", "dqn-pred-oracle"),
+    ("ppo-kinematics", "ppo-graph"),
+    ("ppo-graph", "ppo-pred"),
     ("ppo-kinematics", "ppo-pred"),
 )
 #: The variants' name suffixes (agents.rl_config.RL_AGENTS): "" the 2·10⁴-step agents, "-50k"
@@ -88,7 +90,8 @@ COMPARISONS = (
 #: the γ 0.95 graph kinds through Kinematics' field of view and read-out (the graph's nearest
 #: vehicles ahead at fixed rows; agents.rl_config.NEAREST_AHEAD), "-50k-g95nk" the same rows with
 #: Kinematics' own numbers (``nearest_ahead_scaling`` "kinematics": one seed, a diagnostic),
-#: "-50k-g95nk200" those rows out to Kinematics' 200 m reach (``graph_radius``: one seed). Every
+#: "-50k-g95nk200" those rows out to Kinematics' 200 m reach (``graph_radius``: one seed);
+#: "-100k-g95" the PPO ablation (10⁵ steps, γ 0.95: agents.rl_config.PPO_BUDGET). Every
 #: comparison is made within a variant; across variants, each kind against itself changed one
 #: step (:data:`VARIANT_STEPS`).
 VARIANTS = (
@@ -105,6 +108,7 @@ VARIANTS = (
     "-50k-g95n",
     "-50k-g95nk",
     "-50k-g95nk200",
+    "-100k-g95",
 )
 #: (from, to): trained longer; then at a longer discount horizon, with a collision cost, or with
 #: the stabilised learner; then its validated snapshot instead of its final model (and the two
@@ -156,6 +160,10 @@ CROSS_VARIANT = (
     ("dqn-kinematics-50k-g95", "dqn-graph-50k-g95nk"),
     ("dqn-kinematics-50k-g95", "dqn-pred-50k-g95nk200"),
     ("dqn-kinematics-50k-g95", "dqn-graph-50k-g95nk200"),
+    # the learner: each PPO kind against its DQN twin at the same discount, on the same episodes
+    ("dqn-kinematics-50k-g95", "ppo-kinematics-100k-g95"),
+    ("dqn-graph-50k-g95", "ppo-graph-100k-g95"),
+    ("dqn-pred-50k-g95", "ppo-pred-100k-g95"),
 )
 
 #: The recipes :func:`pooled` pools: every 5·10⁴-step recipe whose agents are independent
@@ -592,18 +600,26 @@ def pooled(result: dict) -> list[dict]:
 GOAL_METRICS = ("collided", "near_misses_per_km")
 
 
-def reference_kinematics(variant: str, kinds: Iterable[str]) -> str | None:
+#: The learners the goal is asked of, each within its own recipes (``<algo>-pred<variant>``).
+GOAL_ALGOS = ("dqn", "ppo")
+
+
+def reference_kinematics(variant: str, kinds: Iterable[str], algo: str = "dqn") -> str | None:
     """The kinematics agent a variant's prediction agent is held against for the goal.
 
-    The variant's own ``dqn-kinematics<variant>`` where present, else the last
-    :data:`CROSS_VARIANT` partner of ``dqn-pred<variant>`` present (for the γ 0.95 variants the
-    γ 0.95 kinematics agent); None where there is none.
+    The variant's own ``<algo>-kinematics<variant>`` where present, else the last kinematics
+    agent among the :data:`CROSS_VARIANT` partners of ``<algo>-pred<variant>`` present (for the
+    γ 0.95 variants the γ 0.95 kinematics agent); None where there is none.
     """
     kinds = set(kinds)
-    own = f"dqn-kinematics{variant}"
+    own = f"{algo}-kinematics{variant}"
     if own in kinds:
         return own
-    partners = [b for b, o in CROSS_VARIANT if o == f"dqn-pred{variant}" and b in kinds]
+    partners = [
+        b
+        for b, o in CROSS_VARIANT
+        if o == f"{algo}-pred{variant}" and b in kinds and "-kinematics" in b
+    ]
     return partners[-1] if partners else None
 
 
@@ -624,7 +640,8 @@ def _sign(base: dict[str, float], other: dict[str, float]) -> dict:
 def goal(result: dict) -> list[dict]:
     """The goal's test, generated per recipe and cell, so that no summary copies it by hand.
 
-    For every variant with both ``dqn-pred<variant>`` and ``dqn-graph<variant>`` in a cell, per
+    For every learner of :data:`GOAL_ALGOS` and variant with both ``<algo>-pred<variant>`` and
+    ``<algo>-graph<variant>`` in a cell, per
     metric of :data:`GOAL_METRICS`: both seed CIs, whether they are separated with the prediction
     agent's below (None where either kind has one seed), pred − graph (Welch over seeds), the
     seed sign count (pred lower / higher / tied among the seeds both have), and against
@@ -634,16 +651,18 @@ def goal(result: dict) -> list[dict]:
     """
     entries = []
     variants = {split_variant(k)[1] for cell in result["cells"] for k in cell["kinds"]}
-    for variant in sorted(variants, key=lambda v: VARIANTS.index(v) if v in VARIANTS else -1):
-        pred, graph = f"dqn-pred{variant}", f"dqn-graph{variant}"
+    ordered = sorted(variants, key=lambda v: VARIANTS.index(v) if v in VARIANTS else -1)
+    for algo, variant in ((a, v) for a in GOAL_ALGOS for v in ordered):
+        pred, graph = f"{algo}-pred{variant}", f"{algo}-graph{variant}"
         for cell in result["cells"]:
             kinds = cell["kinds"]
             if pred not in kinds or graph not in kinds:
                 continue
-            kinematics = reference_kinematics(variant, kinds)
+            kinematics = reference_kinematics(variant, kinds, algo)
             entry: dict = {
                 "env": cell["env"],
                 "density": cell["density"],
+                "algo": algo,
                 "variant": variant,
                 "pred": pred,
                 "graph": graph,
@@ -692,6 +711,13 @@ def _fmt(entry: dict, digits: int = 2) -> str:
     if not math.isfinite(entry["ci_low"]):
         return f"{value:.{digits}f}"
     return f"{value:.{digits}f} [{entry['ci_low']:.{digits}f}, {entry['ci_high']:.{digits}f}]"
+
+
+def _recipe(goal_entry: dict) -> str:
+    """A goal entry's recipe as the tables name it: the variant, the learner named unless DQN."""
+    label = goal_entry["variant"] or "(2·10⁴)"
+    algo = goal_entry.get("algo", "dqn")
+    return label if algo == "dqn" else f"{algo} {label}"
 
 
 def _verdict(value: bool | None) -> str:
@@ -814,11 +840,12 @@ def markdown(result: dict) -> str:
     if result.get("goal"):
         lines += [
             "",
-            "The goal per recipe (generated: no summary copies it by hand): dqn-pred − dqn-graph "
-            "of one recipe, collision rate and near misses; `sep.`: the two seed CIs do not "
-            "overlap with the prediction agent's below; signs: training seeds where pred is "
-            "lower / higher / tied (two-sided sign test); kinematics: the recipe's own "
-            "kinematics agent or, where it has none, its reference (`reference_kinematics`); "
+            "The goal per recipe (generated: no summary copies it by hand): pred − graph of "
+            "one recipe and learner (PPO's named), collision rate and near misses; `sep.`: the "
+            "two seed CIs do not overlap with the prediction agent's below; signs: training "
+            "seeds where pred is lower / higher / tied (two-sided sign test); kinematics: the "
+            "recipe's own kinematics agent or, where it has none, its reference "
+            "(`reference_kinematics`); "
             "met: separated on a metric on which pred is also below the kinematics agent.",
             "",
             "| env | density | recipe | seeds (pred/graph) | pred collision rate "
@@ -834,7 +861,7 @@ def markdown(result: dict) -> str:
                 f"{g['kinematics']} {_fmt(c['kinematics'])}" if g["kinematics"] is not None else "–"
             )
             lines.append(
-                f"| {g['env']} | {g['density']} | `{g['variant'] or '(2·10⁴)'}` | "
+                f"| {g['env']} | {g['density']} | `{_recipe(g)}` | "
                 f"{c['pred']['n_seeds']}/{c['graph']['n_seeds']} | {_fmt(c['pred'])} | "
                 f"{_fmt(c['graph'])} | {_verdict(c['separated'])} | "
                 f"{_fmt(c['pred_minus_graph'], 3)} | "
@@ -1066,6 +1093,9 @@ KIND_MARKERS = {
     "dqn-pred": "^",
     "dqn-pred-cv": "D",
     "dqn-pred-oracle": "*",
+    "ppo-kinematics": "P",
+    "ppo-graph": "X",
+    "ppo-pred": "v",
 }
 
 

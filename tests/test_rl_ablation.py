@@ -573,3 +573,45 @@ def test_a_one_seed_recipe_has_no_separation_verdict(ablation) -> None:
     (g,) = ablation.ablation(rows)["goal"]
     assert g["collided"]["separated"] is None and g["kinematics"] is None and g["met"] is False
     assert "pred_minus_kinematics" not in g["collided"]
+
+
+def test_the_ppo_ablation_has_its_own_goal_and_meets_its_dqn_twins(ablation) -> None:
+    # the PPO recipe: graph and kinematics against pred within PPO, and each PPO kind against
+    # its γ 0.95 DQN twin on the same episodes; the goal is asked of PPO within its own recipe
+    agents = {  # not shipped yet: their seeds by name
+        "ppo-graph-100k-g95-s0": [1, 1, 1, 1],
+        "ppo-graph-100k-g95-s1": [1, 1, 1, 0],
+        "ppo-graph-100k-g95-s2": [1, 1, 1, 1],
+        "ppo-pred-100k-g95-s0": [0, 0, 0, 0],
+        "ppo-pred-100k-g95-s1": [0, 0, 0, 0],
+        "ppo-pred-100k-g95-s2": [0, 0, 0, 0],
+        "ppo-kinematics-100k-g95-s0": [1, 0, 0, 0],
+        "ppo-kinematics-100k-g95-s1": [1, 1, 0, 0],
+        "dqn-pred-50k-g95": [1, 1, 0, 0],
+        "dqn-pred-50k-g95-s1": [1, 0, 0, 0],
+        "dqn-graph-50k-g95": [1, 0, 0, 0],
+    }
+    result = ablation.ablation(_rows(agents))
+    pairs = {(c["base"], c["other"]) for cell in result["cells"] for c in cell["comparisons"]}
+    assert {
+        ("ppo-graph-100k-g95", "ppo-pred-100k-g95"),
+        ("ppo-kinematics-100k-g95", "ppo-graph-100k-g95"),
+        ("ppo-kinematics-100k-g95", "ppo-pred-100k-g95"),
+        ("dqn-pred-50k-g95", "ppo-pred-100k-g95"),
+        ("dqn-graph-50k-g95", "ppo-graph-100k-g95"),
+    } <= pairs
+    goals = {(g["algo"], g["variant"]): g for g in result["goal"]}
+    assert set(goals) == {("dqn", "-50k-g95"), ("ppo", "-100k-g95")}
+    ppo = goals[("ppo", "-100k-g95")]
+    assert (ppo["pred"], ppo["graph"], ppo["kinematics"]) == (
+        "ppo-pred-100k-g95",
+        "ppo-graph-100k-g95",
+        "ppo-kinematics-100k-g95",
+    )
+    assert ppo["collided"]["separated"] is True and ppo["collided"]["beats_kinematics"] is True
+    assert ppo["met"] is True
+    # the DQN recipe has no kinematics agent here, and is not held against PPO's
+    assert goals[("dqn", "-50k-g95")]["kinematics"] is None
+    table = ablation.markdown(result)
+    assert "| e | 2.5 | `ppo -100k-g95` | 3/3 |" in table
+    assert "| e | 2.5 | `-50k-g95` | 2/1 |" in table
