@@ -23,7 +23,8 @@ case $checkpoint in
   validated) from=validated ;;
   *) echo "CHECKPOINT must be best, final or validated; got '$checkpoint'" >&2; exit 2 ;;
 esac
-for run in "$runs"/dqn-*-s[0-9]*/; do
+shopt -s nullglob
+for run in "$runs"/dqn-*-s[0-9]*/ "$runs"/ppo-*-s[0-9]*/; do
   run=${run%/}
   case $run in *.claim) continue ;; esac  # train.sh's locks
   [ -f "$run/config.json" ] || { echo "skip $run: not finished"; continue; }
