@@ -641,11 +641,11 @@ def goal(result: dict) -> list[dict]:
     """The goal's test, generated per recipe and cell, so that no summary copies it by hand.
 
     For every learner of :data:`GOAL_ALGOS` and variant with both ``<algo>-pred<variant>`` and
-    ``<algo>-graph<variant>`` in a cell, per
-    metric of :data:`GOAL_METRICS`: both seed CIs, whether they are separated with the prediction
-    agent's below (None where either kind has one seed), pred − graph (Welch over seeds), the
-    seed sign count (pred lower / higher / tied among the seeds both have), and against
-    :func:`reference_kinematics`: pred − kinematics (Welch) and whether pred's mean is lower.
+    ``<algo>-graph<variant>`` in a cell, per metric of :data:`GOAL_METRICS`: both seed CIs,
+    whether they are separated with the prediction agent's below (None where either kind has one
+    seed), pred − graph (Welch over seeds), the seed sign count (pred lower / higher / tied among
+    the seeds both have), and against :func:`reference_kinematics`: pred − kinematics (Welch) and
+    whether pred's mean is lower.
     ``met``: some metric is separated and below the kinematics agent's too; a recipe meets the
     goal where every one of its cells does.
     """
