@@ -929,7 +929,9 @@ def markdown(result: dict) -> str:
             f"- {kind}, training-time evaluations: "
             + "; ".join(
                 f"{p['from_steps']}–{p['to_steps']} steps: collision rate "
-                f"{p['collision_rate']:.2f} at {p['mean_speed']:.1f} m/s ({p['n_evaluations']})"
+                f"{p['collision_rate']:.2f} at {p['mean_speed']:.1f} m/s ({p['n_evaluations']}"
+                + (f", {p['n_risky']} at ≥ {RISKY_COLLISION_RATE}" if "n_risky" in p else "")
+                + ")"
                 for p in phases
             )
         )
@@ -1010,14 +1012,21 @@ def collision_timing(rows: list[dict]) -> dict:
 
 
 #: Training-step windows of :func:`curve_phases`: before and after ε reaches its floor at 70 %
-#: of a 5·10⁴-step run (35 000 steps).
-CURVE_WINDOWS = ((10_000, 28_000), (30_000, 50_000))
+#: of a 5·10⁴-step DQN run (35 000 steps), and the second half of a 10⁵-step PPO run (which the
+#: DQN runs do not reach, so it is left out for them).
+CURVE_WINDOWS = ((10_000, 28_000), (30_000, 50_000), (52_000, 100_000))
+
+#: A training-time evaluation at this collision rate or above counts as a risky one in
+#: :func:`curve_phases` (2 or more of its 5 episodes collided).
+RISKY_COLLISION_RATE = 0.4
 
 
 def curve_phases(agent_dirs: dict[str, dict[int, Path]], windows=CURVE_WINDOWS) -> dict:
     """Per kind, the mean evaluation collision rate and speed in each window of training steps.
 
-    Over every seed's ``curve.csv``; a window the kind's runs do not reach is left out.
+    Over every seed's ``curve.csv``; a window the kind's runs do not reach is left out. Each
+    window also counts its risky evaluations (collision rate ≥ :data:`RISKY_COLLISION_RATE`):
+    a mean can hide whether a kind's risk is spread thinly or comes in bad stretches.
     """
     result: dict = {}
     for kind, dirs in sorted(agent_dirs.items()):
@@ -1033,6 +1042,7 @@ def curve_phases(agent_dirs: dict[str, dict[int, Path]], windows=CURVE_WINDOWS) 
                     "to_steps": high,
                     "n_evaluations": len(inside),
                     "collision_rate": float(np.mean([r["collision_rate"] for r in inside])),
+                    "n_risky": sum(r["collision_rate"] >= RISKY_COLLISION_RATE for r in inside),
                     "mean_speed": float(np.mean([r["mean_speed"] for r in inside])),
                 }
             )

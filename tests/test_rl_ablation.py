@@ -354,9 +354,22 @@ def test_collision_timing_and_curve_phases(ablation, tmp_path) -> None:
     assert (late["n_evaluations"], late["collision_rate"], late["mean_speed"]) == pytest.approx(
         (11, 0.6, 25)
     )
+    assert (early["n_risky"], late["n_risky"]) == (0, 11)
     assert "dqn-graph" not in phases  # its 2·10⁴ steps reach neither window's end
     text = ablation.markdown({"cells": [], "collision_timing": timing, "curve_phases": phases})
-    assert "come at 16.0 s at the median" in text and "collision rate 0.60 at 25.0 m/s (11)" in text
+    assert "come at 16.0 s at the median" in text
+    assert "collision rate 0.60 at 25.0 m/s (11, 11 at ≥ 0.4)" in text
+    # a 10⁵-step run (PPO's) also gets its second half; one bad evaluation there is counted
+    ppo = tmp_path / "ppo-graph-100k-g95"
+    ppo.mkdir()
+    rates = {s: (0.4 if s == 60000 else 0.0) for s in range(2000, 100001, 2000)}
+    (ppo / "curve.csv").write_text(
+        lines[0] + "\n" + "\n".join(f"{s},1,{r},15,1,1" for s, r in rates.items()) + "\n"
+    )
+    second_half = ablation.curve_phases({"ppo-graph-100k-g95": {0: ppo}})["ppo-graph-100k-g95"][2]
+    assert (second_half["from_steps"], second_half["to_steps"]) == (52_000, 100_000)
+    assert (second_half["n_evaluations"], second_half["n_risky"]) == (25, 1)
+    assert second_half["collision_rate"] == pytest.approx(0.4 / 25)
 
 
 def test_speed_adjusted_residuals_separate_safer_from_slower(ablation) -> None:
