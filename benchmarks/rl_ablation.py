@@ -43,6 +43,7 @@ import json
 import math
 from collections import defaultdict
 from collections.abc import Iterable
+from itertools import product
 from pathlib import Path
 
 import numpy as np
@@ -637,6 +638,58 @@ def _sign(base: dict[str, float], other: dict[str, float]) -> dict:
     return sign_test([other[s] - base[s] for s in shared])
 
 
+#: Training seeds per kind that a recipe's pre-registration fixes (its goal is read once they are
+#: all in): ``(algo, variant) → seeds``.
+PREREGISTERED_SEEDS = {("ppo", "-100k-g95"): 3}
+
+
+def still_separable(
+    pred: list[float],
+    graph: list[float],
+    n_seeds: int,
+    grid: Iterable[float],
+    bounds: tuple[float, float] | None = None,
+) -> dict:
+    """Whether the seeds still to come can separate the two seed CIs, whatever they give.
+
+    Every completion of ``pred`` and of ``graph`` to ``n_seeds`` values, each new value from
+    ``grid`` (a collision rate over 50 episodes can only be k / 50), is tried: the highest lower
+    end of graph's Student-t CI and the lowest upper end of pred's that any completion reaches.
+    The two kinds' seeds are independent, so the separation (pred's upper end below graph's
+    lower end) is still possible exactly when the first exceeds the second. Exact for a finite
+    grid; for a continuous metric, as fine as the grid given.
+    """
+    grid = sorted(set(grid))
+
+    def ends(values: list[float], key: str, pick) -> float:
+        missing = n_seeds - len(values)
+        if missing <= 0:
+            return seed_ci(values, bounds)[key]
+        return pick(
+            seed_ci(values + list(more), bounds)[key] for more in product(grid, repeat=missing)
+        )
+
+    graph_low = ends(graph, "ci_low", max)
+    pred_high = ends(pred, "ci_high", min)
+    return {
+        "n_seeds": n_seeds,
+        "seeds_to_come": (n_seeds - len(pred), n_seeds - len(graph)),
+        "max_graph_ci_low": float(graph_low),
+        "min_pred_ci_high": float(pred_high),
+        "possible": bool(pred_high < graph_low),
+    }
+
+
+def _reachability_grid(metric: str, cell_kinds: dict, kinds: Iterable[str]) -> list[float]:
+    """The values a seed still to come can take: k / episodes for a rate, else a fine range."""
+    seeds = [v for kind in kinds for v in cell_kinds[kind]["seeds"].values()]
+    if metric == "collided":
+        episodes = max(int(v["n"]) for v in seeds)
+        return [k / episodes for k in range(episodes + 1)]
+    top = 3 * max(float(v[metric]) for v in seeds)
+    return list(np.linspace(0.0, top, 301))
+
+
 def goal(result: dict) -> list[dict]:
     """The goal's test, generated per recipe and cell, so that no summary copies it by hand.
 
@@ -647,7 +700,9 @@ def goal(result: dict) -> list[dict]:
     the seeds both have), and against :func:`reference_kinematics`: pred − kinematics (Welch) and
     whether pred's mean is lower.
     ``met``: some metric is separated and below the kinematics agent's too; a recipe meets the
-    goal where every one of its cells does.
+    goal where every one of its cells does. A recipe of :data:`PREREGISTERED_SEEDS` whose
+    seeds are not all in also gets ``reachable`` per metric (:func:`still_separable`): whether
+    any result of the seeds to come could still separate the CIs.
     """
     entries = []
     variants = {split_variant(k)[1] for cell in result["cells"] for k in cell["kinds"]}
@@ -697,6 +752,16 @@ def goal(result: dict) -> list[dict]:
                         BOUNDS.get(metric),
                     )
                     m["beats_kinematics"] = bool(a["mean"] < k["mean"])
+                registered = PREREGISTERED_SEEDS.get((algo, variant))
+                have = min(len(values[pred]), len(values[graph]))
+                if registered is not None and 0 < have < registered:
+                    m["reachable"] = still_separable(
+                        list(values[pred].values()),
+                        list(values[graph].values()),
+                        registered,
+                        _reachability_grid(metric, kinds, (pred, graph)),
+                        BOUNDS.get(metric),
+                    )
                 met = met or bool(m["separated"] and m.get("beats_kinematics"))
                 entry[metric] = m
             entry["met"] = met
@@ -870,6 +935,22 @@ def markdown(result: dict) -> str:
                 f"{_fmt(c['pred_minus_kinematics'], 3) if 'pred_minus_kinematics' in c else '–'}"
                 f" | {'yes' if g['met'] else 'no'} |"
             )
+        for g in result["goal"]:
+            for metric, label in (
+                ("collided", "collision rate"),
+                ("near_misses_per_km", "near misses"),
+            ):
+                r = g[metric].get("reachable")
+                if r is None:
+                    continue
+                lines.append(
+                    f"- `{_recipe(g)}`, density {g['density']}, {label}: over all results of "
+                    f"the {max(r['seeds_to_come'])} seed(s) still to come (of "
+                    f"{r['n_seeds']} pre-registered), graph's CI lower end reaches at most "
+                    f"{r['max_graph_ci_low']:.3f} and pred's upper end no less than "
+                    f"{r['min_pred_ci_high']:.3f}: the separation is "
+                    + ("still possible." if r["possible"] else "no longer possible.")
+                )
     if result.get("pooled"):
         lines += [
             "",

@@ -623,8 +623,45 @@ def test_the_ppo_ablation_has_its_own_goal_and_meets_its_dqn_twins(ablation) -> 
     )
     assert ppo["collided"]["separated"] is True and ppo["collided"]["beats_kinematics"] is True
     assert ppo["met"] is True
+    assert "reachable" not in ppo["collided"]  # its three pre-registered seeds are all in
     # the DQN recipe has no kinematics agent here, and is not held against PPO's
     assert goals[("dqn", "-50k-g95")]["kinematics"] is None
     table = ablation.markdown(result)
     assert "| e | 2.5 | `ppo -100k-g95` | 3/3 |" in table
     assert "| e | 2.5 | `-50k-g95` | 2/1 |" in table
+
+
+def test_whether_the_seeds_to_come_can_still_separate_the_cis(ablation) -> None:
+    rates = [k / 50 for k in range(51)]
+    # the PPO ablation at density 2.5 after two seeds: pred 0.08, 0.08; graph 0.06, 0.02. No
+    # third seed can lift graph's lower end above 0 or pull pred's upper end below 0.08
+    r = ablation.still_separable([0.08, 0.08], [0.06, 0.02], 3, rates, (0.0, 1.0))
+    assert r["seeds_to_come"] == (1, 1) and r["possible"] is False
+    assert r["max_graph_ci_low"] == 0.0 and r["min_pred_ci_high"] == pytest.approx(0.08)
+    # far apart and tight: a third seed like the first two keeps them apart
+    r = ablation.still_separable([0.0, 0.02], [0.5, 0.52], 3, rates, (0.0, 1.0))
+    assert r["possible"] is True and r["min_pred_ci_high"] < 0.05 < 0.45 < r["max_graph_ci_low"]
+    # nothing to come: the ends are the CIs themselves
+    done = ablation.still_separable([0.1, 0.2, 0.3], [0.4, 0.5, 0.6], 3, rates, (0.0, 1.0))
+    assert done["seeds_to_come"] == (0, 0)
+    assert done["min_pred_ci_high"] == ablation.seed_ci([0.1, 0.2, 0.3], (0, 1))["ci_high"]
+    # through the goal: a pre-registered recipe short of its seeds carries the bound per metric
+    agents = {
+        "ppo-graph-100k-g95-s0": [1, 0, 0, 0],
+        "ppo-graph-100k-g95-s1": [0, 0, 0, 0],
+        "ppo-pred-100k-g95-s0": [1, 0, 0, 0],
+        "ppo-pred-100k-g95-s1": [1, 0, 0, 0],
+        "dqn-graph-50k-g95": [1, 0, 0, 0],
+        "dqn-graph-50k-g95-s1": [1, 1, 0, 0],
+        "dqn-pred-50k-g95": [0, 0, 0, 0],
+        "dqn-pred-50k-g95-s1": [1, 0, 0, 0],
+    }
+    result = ablation.ablation(_rows(agents))
+    goals = {(g["algo"], g["variant"]): g for g in result["goal"]}
+    reach = goals[("ppo", "-100k-g95")]["collided"]["reachable"]
+    assert reach["possible"] is False and reach["min_pred_ci_high"] == pytest.approx(0.25)
+    assert "reachable" in goals[("ppo", "-100k-g95")]["near_misses_per_km"]
+    assert "reachable" not in goals[("dqn", "-50k-g95")]["collided"]  # no pre-registered count
+    text = ablation.markdown(result)
+    assert "`ppo -100k-g95`, density 2.5, collision rate: over all results of the 1 seed(s)" in text
+    assert "the separation is no longer possible." in text
