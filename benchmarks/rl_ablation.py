@@ -24,6 +24,11 @@ table (:func:`pooled`) asks the same question across the recipes: each recipe's 
 models at one training seed is a pair, and the pairs' differences are summarised over the pairs,
 over the recipes and by their signs.
 
+How many seeds a next recipe needs (:func:`sizing`): each kind's seed spread is split into the
+part its evaluation episodes give and the part between the networks (:func:`spread_components`),
+and the seeds that the goal's test needs for 80 % power are found by simulation for a given
+effect at 50 and at 200 evaluation episodes per density (:func:`seeds_needed`).
+
 Episodes that began with the ego already crashed (a collision at 0.0 s, before any decision:
 warm-ups that crashed the ego in sweeps run before ``warmup_redraws``, alike for every agent;
 the same env, density, episode and seed) are left out for every agent (``dropped_episodes``
@@ -462,6 +467,7 @@ def ablation(rows: list[dict], drop_crashed_at_start: bool = True) -> dict:
     result["speed_adjusted"] = speed_adjusted(result)
     result["pooled"] = pooled(result)
     result["goal"] = goal(result)
+    result["sizing"] = sizing(result, episode_outcomes(rows))
     return result
 
 
@@ -769,6 +775,204 @@ def goal(result: dict) -> list[dict]:
     return entries
 
 
+#: Sizing a next recipe (:func:`sizing`): the relative reductions of graph's rate asked of pred,
+#: the evaluation episodes per density and seed considered, the power asked for, and the most
+#: seeds searched.
+SIZING_EFFECTS = (0.5, 0.25)
+SIZING_EPISODES = (50, 200)
+SIZING_POWER = 0.8
+SIZING_MAX_SEEDS = 40
+
+
+def episode_outcomes(rows: list[dict]) -> dict:
+    """``{(kind, env, density): {metric: {seed: {episode: value}}}}`` for the goal's metrics.
+
+    An episode is named by its number and reset seed, the same traffic for every agent; rows
+    as :func:`per_seed`'s.
+    """
+    cells: dict = defaultdict(lambda: defaultdict(lambda: defaultdict(dict)))
+    for row in rows:
+        if row["status"] != "ok":
+            continue
+        kind, seed = training_seed_of(row["agent"])
+        if seed is None:
+            continue
+        episode = (row["episode"], str(row.get("seed", "")))
+        for metric in GOAL_METRICS:
+            value = _number(row.get(metric))
+            if math.isfinite(value):
+                cells[(kind, row["env"], row["density"])][metric][seed][episode] = value
+    return {key: {m: dict(seeds) for m, seeds in metrics.items()} for key, metrics in cells.items()}
+
+
+def between_seed_correlation(by_seed: dict) -> float:
+    """Mean over pairs of seeds of the correlation of their outcomes on the episodes they share.
+
+    How much an episode's outcome is the episode's rather than the network's: near 0 where
+    which episodes end in a collision differs from seed to seed, near 1 where the same
+    episodes are hard for every network. NaN without a pair whose outcomes both vary.
+    """
+    values = []
+    seeds = sorted(by_seed)
+    for i, a in enumerate(seeds):
+        for b in seeds[i + 1 :]:
+            shared = sorted(set(by_seed[a]) & set(by_seed[b]))
+            x = np.array([by_seed[a][e] for e in shared])
+            y = np.array([by_seed[b][e] for e in shared])
+            if len(shared) > 2 and x.std() > 0 and y.std() > 0:
+                values.append(float(np.corrcoef(x, y)[0, 1]))
+    return float(np.mean(values)) if values else math.nan
+
+
+def spread_components(seed_means: list[float], by_seed: dict, episodes: int) -> dict:
+    """A kind's seed spread split into what the evaluation episodes and what training give.
+
+    ``by_seed``: each seed's outcomes per episode (:func:`episode_outcomes`). A seed's mean over
+    ``m`` shared episodes varies between networks by ``σ_training² + (1 − ρ)·σ²/m``: σ² the
+    variance of one episode's outcome within a seed (the mean over seeds), ρ
+    (:func:`between_seed_correlation`, clipped to [0, 1], 0 where undefined) the part of it
+    every network shares on an episode, which moves every seed's mean alike and so is not in
+    the seed spread. ``sd_seeds``: the observed SD of the per-seed means; ``sd_episodes``:
+    ``sqrt((1 − ρ)·σ²/m)``, the part more episodes remove; ``sd_training``:
+    ``sqrt(max(0, sd_seeds² − sd_episodes²))``, the spread between the networks themselves.
+    """
+    means = _finite(seed_means)
+    sd = float(np.std(means, ddof=1)) if len(means) > 1 else math.nan
+    within = [np.var(list(v.values()), ddof=1) for v in by_seed.values() if len(v) > 1]
+    per_episode = float(np.mean(within)) if within else math.nan
+    rho = between_seed_correlation(by_seed)
+    shared = 1.0 - (min(max(rho, 0.0), 1.0) if math.isfinite(rho) else 0.0)
+    unshared = per_episode * shared
+    sd_episodes = math.sqrt(unshared / episodes) if math.isfinite(unshared) else math.nan
+    sd_training = math.sqrt(max(0.0, sd**2 - sd_episodes**2)) if math.isfinite(sd) else math.nan
+    return {
+        "sd_seeds": sd,
+        "sd_episodes": sd_episodes,
+        "sd_training": sd_training,
+        "episode_variance": per_episode,
+        "between_seed_correlation": rho,
+        "unshared_episode_variance": unshared,
+        "episodes": int(episodes),
+    }
+
+
+def projected_sd(components: dict, episodes: int) -> float:
+    """A kind's seed SD at ``episodes`` per seed: training's part plus the episodes' share."""
+    return math.sqrt(
+        components["sd_training"] ** 2 + components["unshared_episode_variance"] / episodes
+    )
+
+
+def separation_power(
+    pred_mean: float,
+    graph_mean: float,
+    pred_sd: float,
+    graph_sd: float,
+    n_seeds: int,
+    bounds: tuple[float, float] | None = None,
+    simulations: int = 4000,
+    rng_seed: int = 0,
+) -> float:
+    """The chance that ``n_seeds`` seeds per kind give separated seed CIs.
+
+    Separated as :func:`goal` reads it: pred's upper end below graph's lower end. The per-seed
+    values are normal around the means with the SDs given (clipped to ``bounds``); Monte Carlo
+    with a fixed generator.
+    """
+    rng = np.random.default_rng(rng_seed)
+    pred = rng.normal(pred_mean, pred_sd, size=(simulations, n_seeds))
+    graph = rng.normal(graph_mean, graph_sd, size=(simulations, n_seeds))
+    if bounds is not None:
+        pred, graph = np.clip(pred, *bounds), np.clip(graph, *bounds)
+    t = float(sps.t.ppf(0.975, n_seeds - 1)) / math.sqrt(n_seeds)
+    pred_high = pred.mean(axis=1) + t * pred.std(axis=1, ddof=1)
+    graph_low = graph.mean(axis=1) - t * graph.std(axis=1, ddof=1)
+    if bounds is not None:
+        pred_high = np.minimum(pred_high, bounds[1])
+        graph_low = np.maximum(graph_low, bounds[0])
+    return float(np.mean(pred_high < graph_low))
+
+
+def seeds_needed(
+    pred_mean: float,
+    graph_mean: float,
+    pred_sd: float,
+    graph_sd: float,
+    bounds: tuple[float, float] | None = None,
+    power: float = SIZING_POWER,
+    max_seeds: int = SIZING_MAX_SEEDS,
+) -> int | None:
+    """The fewest seeds per kind whose :func:`separation_power` reaches ``power``.
+
+    None where more than ``max_seeds`` would be needed.
+    """
+    for n in range(2, max_seeds + 1):
+        if separation_power(pred_mean, graph_mean, pred_sd, graph_sd, n, bounds) >= power:
+            return n
+    return None
+
+
+def sizing(result: dict, outcomes: dict) -> list[dict]:
+    """How many training seeds a next recipe needs for the goal's test to have a chance.
+
+    For every goal entry (:func:`goal`) with two or more seeds of pred and of graph, per metric
+    of :data:`GOAL_METRICS`: each kind's :func:`spread_components` from the seeds measured, and,
+    for each effect of :data:`SIZING_EFFECTS` (pred's mean ``(1 − effect)`` × graph's) and
+    each evaluation size of :data:`SIZING_EPISODES`, the fewest seeds per kind that separate the
+    seed CIs with :data:`SIZING_POWER` (:func:`seeds_needed`; each kind's SD projected with
+    :func:`projected_sd`), and the power the recipe's own seed count had.
+    """
+    entries = []
+    cells = {(c["env"], c["density"]): c for c in result["cells"]}
+    for g in result.get("goal", []):
+        cell = cells[(g["env"], g["density"])]
+        entry: dict = {k: g[k] for k in ("env", "density", "algo", "variant", "pred", "graph")}
+        for metric in GOAL_METRICS:
+            kinds = {}
+            for role in ("pred", "graph"):
+                kind = g[role]
+                seeds = cell["kinds"][kind]["seeds"]
+                own = outcomes.get((kind, g["env"], g["density"]), {}).get(metric, {})
+                kinds[role] = spread_components(
+                    [v[metric] for v in seeds.values()],
+                    {int(s): own.get(int(s), {}) for s in seeds},
+                    int(np.median([v["n"] for v in seeds.values()])),
+                )
+            if not all(math.isfinite(k["sd_seeds"]) for k in kinds.values()):
+                continue
+            graph_mean = g[metric]["graph"]["mean"]
+            n_have = min(g[metric]["pred"]["n_seeds"], g[metric]["graph"]["n_seeds"])
+            plans = []
+            for effect in SIZING_EFFECTS:
+                pred_mean = (1.0 - effect) * graph_mean
+                for episodes in SIZING_EPISODES:
+                    sd_p = projected_sd(kinds["pred"], episodes)
+                    sd_g = projected_sd(kinds["graph"], episodes)
+                    plans.append(
+                        {
+                            "effect": effect,
+                            "episodes": episodes,
+                            "pred_sd": sd_p,
+                            "graph_sd": sd_g,
+                            "power_at_seeds_measured": separation_power(
+                                pred_mean,
+                                graph_mean,
+                                sd_p,
+                                sd_g,
+                                max(n_have, 2),
+                                BOUNDS.get(metric),
+                            ),
+                            "seeds_needed": seeds_needed(
+                                pred_mean, graph_mean, sd_p, sd_g, BOUNDS.get(metric)
+                            ),
+                        }
+                    )
+            entry[metric] = {"graph_mean": graph_mean, "n_seeds": n_have, **kinds, "plans": plans}
+        if any(m in entry for m in GOAL_METRICS):
+            entries.append(entry)
+    return entries
+
+
 def _fmt(entry: dict, digits: int = 2) -> str:
     if not math.isfinite(entry.get("mean", entry.get("diff", math.nan))):
         return "–"
@@ -787,6 +991,66 @@ def _recipe(goal_entry: dict) -> str:
 
 def _verdict(value: bool | None) -> str:
     return "–" if value is None else ("yes" if value else "no")
+
+
+def _needed(plans: list[dict], effect: float, episodes: int) -> str:
+    (plan,) = [p for p in plans if p["effect"] == effect and p["episodes"] == episodes]
+    n = plan["seeds_needed"]
+    return f"> {SIZING_MAX_SEEDS}" if n is None else str(n)
+
+
+def _spread(components: dict) -> str:
+    rho = components["between_seed_correlation"]
+    return (
+        f"{components['sd_seeds']:.3f} ({components['sd_episodes']:.3f}, "
+        + ("–" if not math.isfinite(rho) else f"{rho:.2f}")
+        + ")"
+    )
+
+
+def sizing_markdown(entries: list[dict]) -> list[str]:
+    """The lines of :func:`sizing`'s table."""
+    small, large = SIZING_EPISODES[0], SIZING_EPISODES[-1]
+    lines = [
+        "",
+        "Sizing a next recipe (generated, `sizing`): each kind's seed SD with, in brackets, "
+        "the part its evaluation episodes give (`spread_components`: an episode's outcome "
+        "variance within a seed, less the share ρ that every seed has on that episode, the "
+        "mean between-seed correlation of outcomes on the same episodes, over the episodes) "
+        "and ρ; the seeds per kind that the goal's test (non-overlapping seed CIs) needs for "
+        f"{SIZING_POWER:.0%} power if pred's mean were "
+        + " or ".join(f"{1 - e:g}×" for e in SIZING_EFFECTS)
+        + f" graph's, at {small} and at {large} episodes per density and seed (training's part "
+        "of the SD kept, the episodes' part scaled; per-seed values normal, Monte Carlo); the "
+        "power the recipe's own seed count had for the first effect at its episodes.",
+        "",
+        "| env | density | recipe | metric | graph mean | seed SD pred (episodes, ρ) "
+        "| seed SD graph (episodes, ρ) | "
+        + " | ".join(f"seeds, {1 - e:g}×, {m} ep." for e in SIZING_EFFECTS for m in (small, large))
+        + " | power at seeds measured |",
+        "|---|---|---|---|---|---|---|" + "---|" * (2 * len(SIZING_EFFECTS)) + "---|",
+    ]
+    for entry in entries:
+        for metric, label in (
+            ("collided", "collision rate"),
+            ("near_misses_per_km", "near misses"),
+        ):
+            m = entry.get(metric)
+            if m is None:
+                continue
+            first = [p for p in m["plans"] if p["effect"] == SIZING_EFFECTS[0]]
+            own = min(first, key=lambda p: abs(p["episodes"] - m["graph"]["episodes"]))
+            lines.append(
+                f"| {entry['env']} | {entry['density']} | `{_recipe(entry)}` | {label} | "
+                f"{m['graph_mean']:.3f} | "
+                + " | ".join(_spread(m[role]) for role in ("pred", "graph"))
+                + " | "
+                + " | ".join(
+                    _needed(m["plans"], e, n) for e in SIZING_EFFECTS for n in (small, large)
+                )
+                + f" | {own['power_at_seeds_measured']:.2f} at {m['n_seeds']} |"
+            )
+    return lines
 
 
 def markdown(result: dict) -> str:
@@ -951,6 +1215,8 @@ def markdown(result: dict) -> str:
                     f"{r['min_pred_ci_high']:.3f}: the separation is "
                     + ("still possible." if r["possible"] else "no longer possible.")
                 )
+    if result.get("sizing"):
+        lines += sizing_markdown(result["sizing"])
     if result.get("pooled"):
         lines += [
             "",

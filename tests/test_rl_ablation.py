@@ -665,3 +665,89 @@ def test_whether_the_seeds_to_come_can_still_separate_the_cis(ablation) -> None:
     text = ablation.markdown(result)
     assert "`ppo -100k-g95`, density 2.5, collision rate: over all results of the 1 seed(s)" in text
     assert "the separation is no longer possible." in text
+
+
+def test_between_seed_correlation_says_whose_an_episodes_outcome_is(ablation) -> None:
+    same = {0: {e: float(e % 2) for e in range(6)}, 1: {e: float(e % 2) for e in range(6)}}
+    assert ablation.between_seed_correlation(same) == pytest.approx(1.0)
+    flipped = {0: same[0], 1: {e: 1.0 - v for e, v in same[0].items()}}
+    assert ablation.between_seed_correlation(flipped) == pytest.approx(-1.0)
+    # only the episodes both seeds ran count; a seed without variation gives no pair
+    x, y = [1, 0, 0, 1, 1], [1, 1, 0, 0, 1]
+    partial = {0: dict(enumerate(map(float, x))), 1: {**dict(enumerate(map(float, y))), 9: 0.0}}
+    expected = np.corrcoef(x, y)[0, 1]
+    assert ablation.between_seed_correlation(partial) == pytest.approx(expected)
+    assert math.isnan(
+        ablation.between_seed_correlation({0: same[0], 1: {e: 0.0 for e in range(6)}})
+    )
+
+
+def test_the_seed_spread_is_split_into_episodes_and_training(ablation) -> None:
+    # two seeds on four shared episodes, outcomes uncorrelated between them (ρ = 0): the
+    # episodes' part is the within-seed variance over the episodes
+    by_seed = {0: {0: 1.0, 1: 0.0, 2: 1.0, 3: 0.0}, 1: {0: 1.0, 1: 1.0, 2: 0.0, 3: 0.0}}
+    means = [0.5, 0.5]
+    c = ablation.spread_components(means, by_seed, 4)
+    within = np.var([1, 0, 1, 0], ddof=1)  # the same for both seeds
+    assert c["between_seed_correlation"] == pytest.approx(0.0, abs=1e-12)
+    assert c["sd_episodes"] == pytest.approx(math.sqrt(within / 4))
+    assert c["sd_seeds"] == 0.0 and c["sd_training"] == 0.0
+    # scaled to 16 episodes, only the episodes' share shrinks
+    assert ablation.projected_sd(c, 16) == pytest.approx(math.sqrt(within / 16))
+    # the same episodes hard for both (ρ = 1): nothing of the spread is the episodes'; a spread
+    # of the means is then all training's
+    shared = {0: {0: 1.0, 1: 0.0, 2: 1.0, 3: 0.0}, 1: {0: 1.0, 1: 0.0, 2: 1.0, 3: 0.0}}
+    c = ablation.spread_components([0.3, 0.7], shared, 4)
+    assert c["sd_episodes"] == 0.0
+    assert c["sd_training"] == pytest.approx(np.std([0.3, 0.7], ddof=1))
+    assert ablation.projected_sd(c, 200) == pytest.approx(c["sd_training"])
+
+
+def test_power_and_the_seeds_a_separation_needs(ablation) -> None:
+    bounds = (0.0, 1.0)
+    # far apart and tight: three seeds separate almost always; equal means almost never
+    assert ablation.separation_power(0.1, 0.5, 0.02, 0.02, 3, bounds) > 0.95
+    assert ablation.separation_power(0.3, 0.3, 0.05, 0.05, 10, bounds) < 0.01
+    # more seeds, more power; a wider spread needs more seeds; none suffice within the cap
+    # where the spread swamps the effect
+    low = ablation.separation_power(0.2, 0.3, 0.05, 0.05, 3, bounds)
+    high = ablation.separation_power(0.2, 0.3, 0.05, 0.05, 12, bounds)
+    assert low < high
+    tight = ablation.seeds_needed(0.2, 0.3, 0.03, 0.03, bounds)
+    wide = ablation.seeds_needed(0.2, 0.3, 0.06, 0.06, bounds)
+    assert tight is not None and wide is not None and 2 <= tight < wide
+    assert ablation.separation_power(0.2, 0.3, 0.06, 0.06, wide, bounds) >= ablation.SIZING_POWER
+    assert ablation.separation_power(0.2, 0.3, 0.06, 0.06, wide - 1, bounds) < ablation.SIZING_POWER
+    assert ablation.seeds_needed(0.28, 0.3, 0.3, 0.3, bounds) is None
+
+
+def test_sizing_is_generated_for_every_goal_entry_with_two_seeds_each(ablation) -> None:
+    agents = {
+        "ppo-graph-100k-g95-s0": [1, 0, 0, 1, 0, 0, 1, 0],
+        "ppo-graph-100k-g95-s1": [0, 1, 0, 0, 1, 0, 0, 0],
+        "ppo-pred-100k-g95-s0": [1, 0, 0, 0, 0, 0, 0, 0],
+        "ppo-pred-100k-g95-s1": [0, 0, 1, 0, 0, 0, 0, 0],
+        "dqn-graph-50k-st": [1, 1, 0, 0, 0, 0, 0, 0],  # one seed each: no sizing
+        "dqn-pred-50k-st": [0, 0, 0, 0, 0, 0, 0, 0],
+    }
+    result = ablation.ablation(_rows(agents))
+    (entry,) = result["sizing"]
+    assert (entry["algo"], entry["variant"]) == ("ppo", "-100k-g95")
+    c = entry["collided"]
+    assert c["graph_mean"] == pytest.approx(0.3125) and c["n_seeds"] == 2
+    assert c["graph"]["episodes"] == 8
+    outcomes = ablation.episode_outcomes(_rows(agents))
+    by_seed = outcomes[("ppo-graph-100k-g95", "e", "2.5")]["collided"]
+    assert c["graph"] == ablation.spread_components([0.375, 0.25], by_seed, 8)
+    plans = {(p["effect"], p["episodes"]): p for p in c["plans"]}
+    assert set(plans) == {(e, m) for e in ablation.SIZING_EFFECTS for m in ablation.SIZING_EPISODES}
+    # more episodes per seed never need more seeds; a smaller effect never needs fewer
+    big, small = ablation.SIZING_EFFECTS
+    few, many = ablation.SIZING_EPISODES
+    cap = ablation.SIZING_MAX_SEEDS + 1
+    need = {k: (p["seeds_needed"] or cap) for k, p in plans.items()}
+    assert need[(big, many)] <= need[(big, few)] <= need[(small, few)]
+    assert plans[(big, many)]["graph_sd"] < plans[(big, few)]["graph_sd"]
+    text = ablation.markdown(result)
+    assert "Sizing a next recipe" in text
+    assert "| e | 2.5 | `ppo -100k-g95` | collision rate | 0.312 |" in text
