@@ -25,7 +25,8 @@ models at one training seed is a pair, and the pairs' differences are summarised
 over the recipes and by their signs.
 
 How many seeds a next recipe needs (:func:`sizing`): each kind's seed spread is split into the
-part its evaluation episodes give and the part between the networks (:func:`spread_components`),
+part its evaluation episodes give (the seed × episode residual) and the part between the networks
+(:func:`spread_components`),
 and the seeds that the goal's test needs for 80 % power are found by simulation for a given
 effect at 50 and at 200 evaluation episodes per density (:func:`seeds_needed`).
 
@@ -824,43 +825,74 @@ def between_seed_correlation(by_seed: dict) -> float:
     return float(np.mean(values)) if values else math.nan
 
 
-def spread_components(seed_means: list[float], by_seed: dict, episodes: int) -> dict:
+def interaction_variance(by_seed: dict) -> float:
+    """The seed × episode residual mean square over the episodes every seed ran.
+
+    ``Σ (y − ȳ_seed − ȳ_episode + ȳ)² / ((S − 1)(E − 1))`` for S seeds and E shared episodes:
+    an unbiased estimate of the variance of an outcome that is neither the network's nor the
+    episode's (which episodes end in a collision for this network and not for another), under
+    the additive model ``y = μ + a_seed + b_episode + ab``. NaN below 2 seeds or 2 episodes.
+    """
+    seeds = sorted(by_seed)
+    shared = sorted(set.intersection(*(set(by_seed[s]) for s in seeds))) if seeds else []
+    if len(seeds) < 2 or len(shared) < 2:
+        return math.nan
+    y = np.array([[by_seed[s][e] for e in shared] for s in seeds], dtype=float)
+    residual = y - y.mean(axis=1, keepdims=True) - y.mean(axis=0, keepdims=True) + y.mean()
+    return float((residual**2).sum() / ((len(seeds) - 1) * (len(shared) - 1)))
+
+
+def spread_components(seed_means: list[float], by_seed: dict) -> dict:
     """A kind's seed spread split into what the evaluation episodes and what training give.
 
-    ``by_seed``: each seed's outcomes per episode (:func:`episode_outcomes`). A seed's mean over
-    ``m`` shared episodes varies between networks by ``σ_training² + (1 − ρ)·σ²/m``: σ² the
-    variance of one episode's outcome within a seed (the mean over seeds), ρ
-    (:func:`between_seed_correlation`, clipped to [0, 1], 0 where undefined) the part of it
-    every network shares on an episode, which moves every seed's mean alike and so is not in
-    the seed spread. ``sd_seeds``: the observed SD of the per-seed means; ``sd_episodes``:
-    ``sqrt((1 − ρ)·σ²/m)``, the part more episodes remove; ``sd_training``:
-    ``sqrt(max(0, sd_seeds² − sd_episodes²))``, the spread between the networks themselves.
+    ``by_seed``: each seed's outcomes per episode (:func:`episode_outcomes`). Over ``m``
+    episodes that every seed runs, a seed's mean varies between networks by
+    ``σ_training² + σ_ab²/m`` (:func:`interaction_variance`: an episode's difficulty, shared by
+    every network, moves every seed's mean alike and is not in the spread). ``sd_seeds``: the
+    observed SD of the per-seed means; ``sd_episodes``: ``sqrt(σ_ab²/m)``, the part more
+    shared episodes remove; ``sd_training``: ``sqrt(max(0, sd_seeds² − σ_ab²/m))``, the spread
+    between the networks themselves. ``unshared_fraction``: σ_ab² over the mean within-seed
+    variance σ² (clipped to [0, 1]), the share of an outcome's variance that is the network's
+    draw on that episode; ``between_seed_correlation`` beside it, descriptive. Every SD here
+    rests on the seeds measured (1–6 degrees of freedom in this study): a plug-in value, not a
+    bound. NaN where it cannot be estimated.
     """
     means = _finite(seed_means)
     sd = float(np.std(means, ddof=1)) if len(means) > 1 else math.nan
     within = [np.var(list(v.values()), ddof=1) for v in by_seed.values() if len(v) > 1]
     per_episode = float(np.mean(within)) if within else math.nan
-    rho = between_seed_correlation(by_seed)
-    shared = 1.0 - (min(max(rho, 0.0), 1.0) if math.isfinite(rho) else 0.0)
-    unshared = per_episode * shared
-    sd_episodes = math.sqrt(unshared / episodes) if math.isfinite(unshared) else math.nan
-    sd_training = math.sqrt(max(0.0, sd**2 - sd_episodes**2)) if math.isfinite(sd) else math.nan
+    interaction = interaction_variance(by_seed)
+    episodes = int(np.median([len(v) for v in by_seed.values()])) if by_seed else 0
+    finite = math.isfinite(sd) and math.isfinite(interaction) and episodes > 0
+    sd_episodes = math.sqrt(interaction / episodes) if finite else math.nan
+    sd_training = math.sqrt(max(0.0, sd**2 - sd_episodes**2)) if finite else math.nan
+    if math.isfinite(interaction) and math.isfinite(per_episode) and per_episode > 0:
+        unshared = min(max(interaction / per_episode, 0.0), 1.0)
+    else:
+        unshared = math.nan
     return {
         "sd_seeds": sd,
         "sd_episodes": sd_episodes,
         "sd_training": sd_training,
         "episode_variance": per_episode,
-        "between_seed_correlation": rho,
-        "unshared_episode_variance": unshared,
-        "episodes": int(episodes),
+        "interaction_variance": interaction,
+        "unshared_fraction": unshared,
+        "between_seed_correlation": between_seed_correlation(by_seed),
+        "episodes": episodes,
     }
 
 
-def projected_sd(components: dict, episodes: int) -> float:
-    """A kind's seed SD at ``episodes`` per seed: training's part plus the episodes' share."""
-    return math.sqrt(
-        components["sd_training"] ** 2 + components["unshared_episode_variance"] / episodes
-    )
+def projected_sd(components: dict, episodes: int, rate: float | None = None) -> float:
+    """A kind's seed SD at ``episodes`` shared episodes: training's part plus the episodes'.
+
+    ``rate``: for a rate, the mean it is projected at (the effect tested moves it): the
+    episodes' part is then ``unshared_fraction · rate(1 − rate)``, a 0/1 outcome's variance at
+    that rate, instead of the variance measured at the kind's own rate.
+    """
+    interaction = components["interaction_variance"]
+    if rate is not None and math.isfinite(components["unshared_fraction"]):
+        interaction = components["unshared_fraction"] * rate * (1.0 - rate)
+    return math.sqrt(components["sd_training"] ** 2 + interaction / episodes)
 
 
 def separation_power(
@@ -875,15 +907,19 @@ def separation_power(
 ) -> float:
     """The chance that ``n_seeds`` seeds per kind give separated seed CIs.
 
-    Separated as :func:`goal` reads it: pred's upper end below graph's lower end. The per-seed
-    values are normal around the means with the SDs given (clipped to ``bounds``); Monte Carlo
-    with a fixed generator.
+    Separated as :func:`goal` reads it (:func:`seed_ci` with the metric's ``bounds``): pred's
+    upper end below graph's lower end. The per-seed values are normal around the means with
+    the SDs given, clipped at 0 (both goal metrics are non-negative) and to ``bounds``; Monte
+    Carlo with a fixed generator (standard error ≈ 0.006 near 0.8 power). NaN where an SD is.
     """
+    if not (math.isfinite(pred_sd) and math.isfinite(graph_sd)):
+        return math.nan
     rng = np.random.default_rng(rng_seed)
-    pred = rng.normal(pred_mean, pred_sd, size=(simulations, n_seeds))
-    graph = rng.normal(graph_mean, graph_sd, size=(simulations, n_seeds))
-    if bounds is not None:
-        pred, graph = np.clip(pred, *bounds), np.clip(graph, *bounds)
+    low, high = bounds if bounds is not None else (0.0, math.inf)
+    pred = np.clip(rng.normal(pred_mean, pred_sd, size=(simulations, n_seeds)), max(low, 0), high)
+    graph = np.clip(
+        rng.normal(graph_mean, graph_sd, size=(simulations, n_seeds)), max(low, 0), high
+    )
     t = float(sps.t.ppf(0.975, n_seeds - 1)) / math.sqrt(n_seeds)
     pred_high = pred.mean(axis=1) + t * pred.std(axis=1, ddof=1)
     graph_low = graph.mean(axis=1) - t * graph.std(axis=1, ddof=1)
@@ -904,8 +940,10 @@ def seeds_needed(
 ) -> int | None:
     """The fewest seeds per kind whose :func:`separation_power` reaches ``power``.
 
-    None where more than ``max_seeds`` would be needed.
+    None where more than ``max_seeds`` would be needed or an SD is NaN.
     """
+    if not (math.isfinite(pred_sd) and math.isfinite(graph_sd)):
+        return None
     for n in range(2, max_seeds + 1):
         if separation_power(pred_mean, graph_mean, pred_sd, graph_sd, n, bounds) >= power:
             return n
@@ -913,14 +951,17 @@ def seeds_needed(
 
 
 def sizing(result: dict, outcomes: dict) -> list[dict]:
-    """How many training seeds a next recipe needs for the goal's test to have a chance.
+    """How many training seeds a next recipe needs for the goal's separation to have a chance.
 
-    For every goal entry (:func:`goal`) with two or more seeds of pred and of graph, per metric
-    of :data:`GOAL_METRICS`: each kind's :func:`spread_components` from the seeds measured, and,
-    for each effect of :data:`SIZING_EFFECTS` (pred's mean ``(1 − effect)`` × graph's) and
-    each evaluation size of :data:`SIZING_EPISODES`, the fewest seeds per kind that separate the
-    seed CIs with :data:`SIZING_POWER` (:func:`seeds_needed`; each kind's SD projected with
-    :func:`projected_sd`), and the power the recipe's own seed count had.
+    For every goal entry (:func:`goal`, one recipe and density) with two or more seeds of pred
+    and of graph, per metric of :data:`GOAL_METRICS`: each kind's :func:`spread_components`
+    from the seeds measured, and, for each effect of :data:`SIZING_EFFECTS` (pred's mean
+    ``(1 − effect)`` × graph's) and each evaluation size of :data:`SIZING_EPISODES`, the fewest
+    seeds per kind that separate the seed CIs with :data:`SIZING_POWER` (:func:`seeds_needed`;
+    each kind's SD projected with :func:`projected_sd`, a rate's at the mean tested), and the
+    power the recipe's own seed count and episodes had for each effect. Only the separation:
+    the goal also asks pred below the kinematics agent, at every density, so a recipe's power
+    to meet it is lower than any one entry's.
     """
     entries = []
     cells = {(c["env"], c["density"]): c for c in result["cells"]}
@@ -935,36 +976,38 @@ def sizing(result: dict, outcomes: dict) -> list[dict]:
                 own = outcomes.get((kind, g["env"], g["density"]), {}).get(metric, {})
                 kinds[role] = spread_components(
                     [v[metric] for v in seeds.values()],
-                    {int(s): own.get(int(s), {}) for s in seeds},
-                    int(np.median([v["n"] for v in seeds.values()])),
+                    {int(s): own[int(s)] for s in seeds if int(s) in own},
                 )
-            if not all(math.isfinite(k["sd_seeds"]) for k in kinds.values()):
+            if not all(math.isfinite(k["sd_training"]) for k in kinds.values()):
                 continue
             graph_mean = g[metric]["graph"]["mean"]
             n_have = min(g[metric]["pred"]["n_seeds"], g[metric]["graph"]["n_seeds"])
+            is_rate = metric == "collided"
+            bounds = BOUNDS.get(metric)
             plans = []
             for effect in SIZING_EFFECTS:
                 pred_mean = (1.0 - effect) * graph_mean
+                rates = (pred_mean, graph_mean) if is_rate else (None, None)
+                own_episodes = kinds["graph"]["episodes"]
+                power = separation_power(
+                    pred_mean,
+                    graph_mean,
+                    projected_sd(kinds["pred"], own_episodes, rates[0]),
+                    projected_sd(kinds["graph"], own_episodes, rates[1]),
+                    max(n_have, 2),
+                    bounds,
+                )
                 for episodes in SIZING_EPISODES:
-                    sd_p = projected_sd(kinds["pred"], episodes)
-                    sd_g = projected_sd(kinds["graph"], episodes)
+                    sd_p = projected_sd(kinds["pred"], episodes, rates[0])
+                    sd_g = projected_sd(kinds["graph"], episodes, rates[1])
                     plans.append(
                         {
                             "effect": effect,
                             "episodes": episodes,
                             "pred_sd": sd_p,
                             "graph_sd": sd_g,
-                            "power_at_seeds_measured": separation_power(
-                                pred_mean,
-                                graph_mean,
-                                sd_p,
-                                sd_g,
-                                max(n_have, 2),
-                                BOUNDS.get(metric),
-                            ),
-                            "seeds_needed": seeds_needed(
-                                pred_mean, graph_mean, sd_p, sd_g, BOUNDS.get(metric)
-                            ),
+                            "seeds_needed": seeds_needed(pred_mean, graph_mean, sd_p, sd_g, bounds),
+                            "power_at_seeds_and_episodes_measured": power,
                         }
                     )
             entry[metric] = {"graph_mean": graph_mean, "n_seeds": n_have, **kinds, "plans": plans}
@@ -1000,10 +1043,10 @@ def _needed(plans: list[dict], effect: float, episodes: int) -> str:
 
 
 def _spread(components: dict) -> str:
-    rho = components["between_seed_correlation"]
+    share = components["unshared_fraction"]
     return (
         f"{components['sd_seeds']:.3f} ({components['sd_episodes']:.3f}, "
-        + ("–" if not math.isfinite(rho) else f"{rho:.2f}")
+        + ("–" if not math.isfinite(share) else f"{share:.2f}")
         + ")"
     )
 
@@ -1013,21 +1056,23 @@ def sizing_markdown(entries: list[dict]) -> list[str]:
     small, large = SIZING_EPISODES[0], SIZING_EPISODES[-1]
     lines = [
         "",
-        "Sizing a next recipe (generated, `sizing`): each kind's seed SD with, in brackets, "
-        "the part its evaluation episodes give (`spread_components`: an episode's outcome "
-        "variance within a seed, less the share ρ that every seed has on that episode, the "
-        "mean between-seed correlation of outcomes on the same episodes, over the episodes) "
-        "and ρ; the seeds per kind that the goal's test (non-overlapping seed CIs) needs for "
-        f"{SIZING_POWER:.0%} power if pred's mean were "
+        "Sizing a next recipe (generated, `sizing`; the separation only, one density at a "
+        "time): each kind's seed SD with, in brackets, the part its evaluation episodes give "
+        "(`spread_components`: the seed × episode residual variance over the shared episodes, "
+        "divided by their number; an episode hard for every network is not in it) and that "
+        "residual's share of an outcome's variance; the seeds per kind that the goal's test "
+        f"(non-overlapping seed CIs) needs for {SIZING_POWER:.0%} power if pred's mean were "
         + " or ".join(f"{1 - e:g}×" for e in SIZING_EFFECTS)
-        + f" graph's, at {small} and at {large} episodes per density and seed (training's part "
-        "of the SD kept, the episodes' part scaled; per-seed values normal, Monte Carlo); the "
-        "power the recipe's own seed count had for the first effect at its episodes.",
+        + f" graph's, at {small} and at {large} shared episodes per density and seed "
+        "(training's part of the SD kept, the episodes' part scaled, a rate's at the rate "
+        "tested; per-seed values normal, Monte Carlo), and the power the recipe's own seeds "
+        f"and episodes had for the first. The SDs are plug-in values from the 2–7 seeds "
+        "measured, uncertain by a factor of two or more: read the counts as orders of size.",
         "",
-        "| env | density | recipe | metric | graph mean | seed SD pred (episodes, ρ) "
-        "| seed SD graph (episodes, ρ) | "
+        "| env | density | recipe | metric | graph mean | seed SD pred (episodes, share) "
+        "| seed SD graph (episodes, share) | "
         + " | ".join(f"seeds, {1 - e:g}×, {m} ep." for e in SIZING_EFFECTS for m in (small, large))
-        + " | power at seeds measured |",
+        + " | power now |",
         "|---|---|---|---|---|---|---|" + "---|" * (2 * len(SIZING_EFFECTS)) + "---|",
     ]
     for entry in entries:
@@ -1038,8 +1083,7 @@ def sizing_markdown(entries: list[dict]) -> list[str]:
             m = entry.get(metric)
             if m is None:
                 continue
-            first = [p for p in m["plans"] if p["effect"] == SIZING_EFFECTS[0]]
-            own = min(first, key=lambda p: abs(p["episodes"] - m["graph"]["episodes"]))
+            (own, *_) = [p for p in m["plans"] if p["effect"] == SIZING_EFFECTS[0]]
             lines.append(
                 f"| {entry['env']} | {entry['density']} | `{_recipe(entry)}` | {label} | "
                 f"{m['graph_mean']:.3f} | "
@@ -1048,7 +1092,7 @@ def sizing_markdown(entries: list[dict]) -> list[str]:
                 + " | ".join(
                     _needed(m["plans"], e, n) for e in SIZING_EFFECTS for n in (small, large)
                 )
-                + f" | {own['power_at_seeds_measured']:.2f} at {m['n_seeds']} |"
+                + f" | {own['power_at_seeds_and_episodes_measured']:.2f} at {m['n_seeds']} |"
             )
     return lines
 

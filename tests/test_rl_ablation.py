@@ -683,33 +683,69 @@ def test_between_seed_correlation_says_whose_an_episodes_outcome_is(ablation) ->
 
 
 def test_the_seed_spread_is_split_into_episodes_and_training(ablation) -> None:
-    # two seeds on four shared episodes, outcomes uncorrelated between them (ρ = 0): the
-    # episodes' part is the within-seed variance over the episodes
+    # the residual of the additive seed + episode model, by hand: 2 seeds × 4 episodes
     by_seed = {0: {0: 1.0, 1: 0.0, 2: 1.0, 3: 0.0}, 1: {0: 1.0, 1: 1.0, 2: 0.0, 3: 0.0}}
-    means = [0.5, 0.5]
-    c = ablation.spread_components(means, by_seed, 4)
+    y = np.array([[1, 0, 1, 0], [1, 1, 0, 0]], dtype=float)
+    r = y - y.mean(1, keepdims=True) - y.mean(0, keepdims=True) + y.mean()
+    interaction = (r**2).sum() / ((2 - 1) * (4 - 1))
+    assert ablation.interaction_variance(by_seed) == pytest.approx(interaction)
+    c = ablation.spread_components([0.5, 0.5], by_seed)
     within = np.var([1, 0, 1, 0], ddof=1)  # the same for both seeds
-    assert c["between_seed_correlation"] == pytest.approx(0.0, abs=1e-12)
-    assert c["sd_episodes"] == pytest.approx(math.sqrt(within / 4))
+    assert c["episodes"] == 4 and c["episode_variance"] == pytest.approx(within)
+    assert c["sd_episodes"] == pytest.approx(math.sqrt(interaction / 4))
+    assert c["unshared_fraction"] == pytest.approx(interaction / within)
     assert c["sd_seeds"] == 0.0 and c["sd_training"] == 0.0
-    # scaled to 16 episodes, only the episodes' share shrinks
-    assert ablation.projected_sd(c, 16) == pytest.approx(math.sqrt(within / 16))
-    # the same episodes hard for both (ρ = 1): nothing of the spread is the episodes'; a spread
-    # of the means is then all training's
+    # scaled to 16 episodes only the episodes' share shrinks; a rate projected at another
+    # rate takes a 0/1 outcome's variance there, times the unshared share
+    assert ablation.projected_sd(c, 16) == pytest.approx(math.sqrt(interaction / 16))
+    share = c["unshared_fraction"]
+    assert ablation.projected_sd(c, 16, 0.1) == pytest.approx(math.sqrt(share * 0.09 / 16))
+    # the same episodes hard for both: nothing of the spread is the episodes'; a spread of the
+    # means is then all training's
     shared = {0: {0: 1.0, 1: 0.0, 2: 1.0, 3: 0.0}, 1: {0: 1.0, 1: 0.0, 2: 1.0, 3: 0.0}}
-    c = ablation.spread_components([0.3, 0.7], shared, 4)
-    assert c["sd_episodes"] == 0.0
+    c = ablation.spread_components([0.3, 0.7], shared)
+    assert c["sd_episodes"] == 0.0 and c["unshared_fraction"] == 0.0
     assert c["sd_training"] == pytest.approx(np.std([0.3, 0.7], ddof=1))
     assert ablation.projected_sd(c, 200) == pytest.approx(c["sd_training"])
+    # only the episodes every seed ran enter the residual
+    extra = {0: {**by_seed[0], 7: 1.0}, 1: by_seed[1]}
+    assert ablation.interaction_variance(extra) == pytest.approx(interaction)
+    # recovers known components: a seed effect (SD 0.1) and an unshared noise (SD 0.3)
+    # around episode effects (SD 1), 400 seeds × 100 episodes
+    rng = np.random.default_rng(3)
+    episode = rng.normal(0, 1.0, 100)
+    table = 0.1 * rng.normal(size=(400, 1)) + episode + 0.3 * rng.normal(size=(400, 100))
+    sim = {s: dict(enumerate(row)) for s, row in enumerate(table)}
+    c = ablation.spread_components(list(table.mean(axis=1)), sim)
+    assert c["interaction_variance"] == pytest.approx(0.09, rel=0.05)
+    assert c["sd_training"] == pytest.approx(0.1, rel=0.15)
+    # one seed, or one episode each: nothing to split, NaN rather than a number
+    lone = ablation.spread_components([0.5], {0: by_seed[0]})
+    assert math.isnan(lone["sd_training"]) and math.isnan(lone["sd_episodes"])
+    single = ablation.spread_components([1.0, 0.0], {0: {0: 1.0}, 1: {0: 0.0}})
+    assert math.isnan(single["sd_training"])
 
 
 def test_power_and_the_seeds_a_separation_needs(ablation) -> None:
     bounds = (0.0, 1.0)
+    # the Monte Carlo is the goal's reading: the same draws through seed_ci give the same power
+    n, sims = 3, 4000
+    rng = np.random.default_rng(0)
+    pred = np.clip(rng.normal(0.15, 0.06, size=(sims, n)), 0, 1)
+    graph = np.clip(rng.normal(0.3, 0.06, size=(sims, n)), 0, 1)
+    by_hand = np.mean(
+        [
+            ablation.seed_ci(list(a), bounds)["ci_high"]
+            < ablation.seed_ci(list(b), bounds)["ci_low"]
+            for a, b in zip(pred, graph, strict=True)
+        ]
+    )
+    assert ablation.separation_power(0.15, 0.3, 0.06, 0.06, n, bounds) == pytest.approx(by_hand)
     # far apart and tight: three seeds separate almost always; equal means almost never
     assert ablation.separation_power(0.1, 0.5, 0.02, 0.02, 3, bounds) > 0.95
     assert ablation.separation_power(0.3, 0.3, 0.05, 0.05, 10, bounds) < 0.01
     # more seeds, more power; a wider spread needs more seeds; none suffice within the cap
-    # where the spread swamps the effect
+    # where the spread swamps the effect, nor where an SD is unknown
     low = ablation.separation_power(0.2, 0.3, 0.05, 0.05, 3, bounds)
     high = ablation.separation_power(0.2, 0.3, 0.05, 0.05, 12, bounds)
     assert low < high
@@ -719,6 +755,8 @@ def test_power_and_the_seeds_a_separation_needs(ablation) -> None:
     assert ablation.separation_power(0.2, 0.3, 0.06, 0.06, wide, bounds) >= ablation.SIZING_POWER
     assert ablation.separation_power(0.2, 0.3, 0.06, 0.06, wide - 1, bounds) < ablation.SIZING_POWER
     assert ablation.seeds_needed(0.28, 0.3, 0.3, 0.3, bounds) is None
+    assert ablation.seeds_needed(0.1, 0.3, math.nan, 0.03, bounds) is None
+    assert math.isnan(ablation.separation_power(0.1, 0.3, math.nan, 0.03, 3, bounds))
 
 
 def test_sizing_is_generated_for_every_goal_entry_with_two_seeds_each(ablation) -> None:
@@ -736,14 +774,33 @@ def test_sizing_is_generated_for_every_goal_entry_with_two_seeds_each(ablation) 
     c = entry["collided"]
     assert c["graph_mean"] == pytest.approx(0.3125) and c["n_seeds"] == 2
     assert c["graph"]["episodes"] == 8
-    outcomes = ablation.episode_outcomes(_rows(agents))
-    by_seed = outcomes[("ppo-graph-100k-g95", "e", "2.5")]["collided"]
-    assert c["graph"] == ablation.spread_components([0.375, 0.25], by_seed, 8)
+    # the graph kind's components, from its outcomes as the rows give them
+    graph = np.array([agents["ppo-graph-100k-g95-s0"], agents["ppo-graph-100k-g95-s1"]], float)
+    r = graph - graph.mean(1, keepdims=True) - graph.mean(0, keepdims=True) + graph.mean()
+    assert c["graph"]["interaction_variance"] == pytest.approx((r**2).sum() / 7)
+    assert c["graph"]["sd_seeds"] == pytest.approx(np.std([0.375, 0.25], ddof=1))
     plans = {(p["effect"], p["episodes"]): p for p in c["plans"]}
     assert set(plans) == {(e, m) for e in ablation.SIZING_EFFECTS for m in ablation.SIZING_EPISODES}
-    # more episodes per seed never need more seeds; a smaller effect never needs fewer
+    # each plan projects pred at the rate it tests, and its seed count is seeds_needed's
     big, small = ablation.SIZING_EFFECTS
     few, many = ablation.SIZING_EPISODES
+    plan = plans[(big, many)]
+    pred_rate = (1 - big) * 0.3125
+    assert plan["pred_sd"] == pytest.approx(ablation.projected_sd(c["pred"], many, pred_rate))
+    assert plan["seeds_needed"] == ablation.seeds_needed(
+        pred_rate, 0.3125, plan["pred_sd"], plan["graph_sd"], (0.0, 1.0)
+    )
+    # the power now: these two seeds at these 8 episodes
+    now = ablation.separation_power(
+        pred_rate,
+        0.3125,
+        ablation.projected_sd(c["pred"], 8, pred_rate),
+        ablation.projected_sd(c["graph"], 8, 0.3125),
+        2,
+        (0.0, 1.0),
+    )
+    assert plan["power_at_seeds_and_episodes_measured"] == pytest.approx(now)
+    # more episodes per seed never need more seeds; a smaller effect never needs fewer
     cap = ablation.SIZING_MAX_SEEDS + 1
     need = {k: (p["seeds_needed"] or cap) for k, p in plans.items()}
     assert need[(big, many)] <= need[(big, few)] <= need[(small, few)]
