@@ -178,7 +178,8 @@ def _plot_vs_density(
         ax.set_xlabel("measured density [veh/km/lane]" if no_axis else "vehicles_density")
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
-    axes[0][0].legend(fontsize=8)
+    if axes[0][0].get_legend_handles_labels()[0]:  # an env without finite points has none
+        axes[0][0].legend(fontsize=8)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
