@@ -48,7 +48,7 @@ import argparse
 import json
 import math
 from collections import defaultdict
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from itertools import product
 from pathlib import Path
 
@@ -335,15 +335,20 @@ def paired_seed_ci(base: dict, other: dict, bounds: tuple[float, float] | None =
     return entry
 
 
-def per_seed(rows: list[dict]) -> dict:
-    """``{(kind, env, density): {seed: {metric: mean over the seed's episodes, "n": count}}}``."""
-    cells: dict = defaultdict(lambda: defaultdict(lambda: defaultdict(list)))
+def _seeded_rows(rows: list[dict]) -> Iterator[tuple[str, int, dict]]:
+    """``(kind, training seed, row)`` of every finished row of an ablation agent."""
     for row in rows:
         if row["status"] != "ok":
             continue
         kind, seed = training_seed_of(row["agent"])
-        if seed is None:
-            continue
+        if seed is not None:
+            yield kind, seed, row
+
+
+def per_seed(rows: list[dict]) -> dict:
+    """``{(kind, env, density): {seed: {metric: mean over the seed's episodes, "n": count}}}``."""
+    cells: dict = defaultdict(lambda: defaultdict(lambda: defaultdict(list)))
+    for kind, seed, row in _seeded_rows(rows):
         for metric in METRICS + ANATOMY:
             cells[(kind, row["env"], row["density"])][seed][metric].append(_number(row.get(metric)))
     return {
@@ -792,12 +797,7 @@ def episode_outcomes(rows: list[dict]) -> dict:
     as :func:`per_seed`'s.
     """
     cells: dict = defaultdict(lambda: defaultdict(lambda: defaultdict(dict)))
-    for row in rows:
-        if row["status"] != "ok":
-            continue
-        kind, seed = training_seed_of(row["agent"])
-        if seed is None:
-            continue
+    for kind, seed, row in _seeded_rows(rows):
         episode = (row["episode"], str(row.get("seed", "")))
         for metric in GOAL_METRICS:
             value = _number(row.get(metric))
