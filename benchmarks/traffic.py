@@ -16,8 +16,12 @@ and every simulation frame after the warm-up is recorded. Measured, per preset a
 
     python benchmarks/traffic.py                      # 4 episodes per cell, ≈ 5 min on 2 cores
     python benchmarks/traffic.py --episodes 2 --duration 20
+    python benchmarks/traffic.py --reactive-variants   # the reactive preset's choices, ≈ 4 min
 
-Writes ``benchmarks/results/traffic.json`` and ``traffic.png``.
+Writes ``benchmarks/results/traffic.json`` and ``traffic.png``. ``--reactive-variants`` instead
+measures the ``reactive`` preset against itself with one choice changed at a time (a longer
+reaction time, no emergency override, no anticipation) at density 2.5, where NPC crashes are
+likeliest, and writes ``benchmarks/results/traffic_reactive_variants.json``.
 """
 
 from __future__ import annotations
@@ -35,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent
-PRESETS = ("default", "heterogeneous", "aggressive")
+PRESETS = ("default", "heterogeneous", "aggressive", "reactive")
 DENSITIES = (0.75, 1.5, 2.5)
 COUNT_AT_DENSITY_1 = 20  # vehicles_count scales with the density (the road stays filled)
 CUT_IN_GAP = 1.5  # [s]
@@ -196,9 +200,9 @@ def _plot(results: dict, path: Path) -> None:
         ("cv_rmse_4s", "constant velocity RMSE at 4 s [m]"),
     ]
     fig, axes = plt.subplots(1, len(metrics), figsize=(4 * len(metrics), 3.2))
-    width = 0.8 / len(PRESETS)
+    width = 0.8 / len(results)
     for ax, (key, label) in zip(axes, metrics, strict=True):
-        for i, preset in enumerate(PRESETS):
+        for i, preset in enumerate(results):
             values = [results[preset][f"{d:g}"][key] for d in DENSITIES]
             ax.bar(np.arange(len(DENSITIES)) + i * width, values, width, label=preset)
         ax.set_xticks(np.arange(len(DENSITIES)) + width, [f"{d:g}" for d in DENSITIES])
@@ -210,6 +214,62 @@ def _plot(results: dict, path: Path) -> None:
     plt.close(fig)
 
 
+#: The reactive preset with one of its choices changed (fields of envs.traffic.Population).
+REACTIVE_VARIANTS: dict[str, dict] = {
+    "reactive": {},
+    "reaction 0.5-1.0 s": {"reaction_time": (0.5, 1.0)},
+    "no emergency override": {"emergency_braking": (6.0, 6.0)},
+    "no anticipation": {"anticipation": 1},
+    "neither": {"emergency_braking": (6.0, 6.0), "anticipation": 1},
+}
+
+
+def reactive_variants(episodes: int, duration: float, workers: int, out: Path) -> dict:
+    """The reactive preset and its variants at density 2.5 (the same seeds for each)."""
+    import dataclasses
+
+    from envs.traffic import PRESETS as POPULATIONS
+
+    base = dataclasses.asdict(POPULATIONS["reactive"])
+    tables = {name: {**base, **change} for name, change in REACTIVE_VARIANTS.items()}
+    jobs = [
+        (tables[name], 2.5, 1000 + episode, duration)
+        for name in tables
+        for episode in range(episodes)
+    ]
+    started = time.perf_counter()
+    with multiprocessing.get_context("spawn").Pool(workers) as pool:
+        counts = pool.map(_episode, jobs)
+    results = {
+        name: _summarise([c for (t, *_), c in zip(jobs, counts, strict=True) if t is tables[name]])
+        for name in tables
+    }
+    payload = {
+        "results": results,
+        "variants": {name: REACTIVE_VARIANTS[name] for name in tables},
+        "reactive": base,
+        "settings": {
+            "env": "highway-v0 via envs.registration.make_traffic_env, ego: the idm agent",
+            "vehicles_density": 2.5,
+            "vehicles_count": round(COUNT_AT_DENSITY_1 * 2.5),
+            "warmup_s": 5.0,
+            "duration_s": duration,
+            "seeds": [1000 + e for e in range(episodes)],
+        },
+        "wall_s": round(time.perf_counter() - started, 1),
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cpus, "
+        f"{workers} worker processes",
+    }
+    out.write_text(json.dumps(payload, indent=2) + "\n")
+    for name, r in results.items():
+        print(
+            f"{name:24s} crashes/h {r['npc_crashes_per_vehicle_h']:.2f}  lane changes/min "
+            f"{r['lane_changes_per_vehicle_min']:.2f}  CV@4s {r['cv_rmse_4s']:.2f} m"
+        )
+    print(f"wrote {out} in {payload['wall_s']} s")
+    return payload
+
+
 def main() -> None:
     """Run every cell (in parallel processes) and write the JSON and the figure."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -217,10 +277,28 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=40.0, help="[s] after the warm-up")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", type=Path, default=ROOT / "results" / "traffic.json")
+    parser.add_argument(
+        "--presets", default=",".join(PRESETS), help=f"comma-separated, of {', '.join(PRESETS)}"
+    )
+    parser.add_argument(
+        "--reactive-variants",
+        action="store_true",
+        help="measure the reactive preset's variants at density 2.5 instead (see the doc)",
+    )
     args = parser.parse_args()
+    if args.reactive_variants:
+        out = args.out
+        if out == ROOT / "results" / "traffic.json":
+            out = ROOT / "results" / "traffic_reactive_variants.json"
+        reactive_variants(args.episodes, args.duration, args.workers, out)
+        return
+    presets = tuple(name.strip() for name in args.presets.split(",") if name.strip())
+    unknown = sorted(set(presets) - set(PRESETS))
+    if unknown or not presets:
+        parser.error(f"--presets: unknown {unknown or 'empty list'}; known: {', '.join(PRESETS)}")
     jobs = [
         (preset, density, 1000 + episode, args.duration)
-        for preset in PRESETS
+        for preset in presets
         for density in DENSITIES
         for episode in range(args.episodes)
     ]
@@ -228,8 +306,8 @@ def main() -> None:
     context = multiprocessing.get_context("spawn")
     with context.Pool(args.workers) as pool:
         counts = pool.map(_episode, jobs)
-    results: dict = {preset: {} for preset in PRESETS}
-    for preset in PRESETS:
+    results: dict = {preset: {} for preset in presets}
+    for preset in presets:
         for density in DENSITIES:
             cell = [
                 c for (p, d, *_), c in zip(jobs, counts, strict=True) if (p, d) == (preset, density)
@@ -254,7 +332,7 @@ def main() -> None:
     }
     args.out.write_text(json.dumps(payload, indent=2) + "\n")
     _plot(results, args.out.with_suffix(".png"))
-    for preset in PRESETS:
+    for preset in presets:
         for density in DENSITIES:
             r = results[preset][f"{density:g}"]
             print(

@@ -12,6 +12,8 @@ What it offers, each written once:
 - **queries** — :func:`lane_count`, :func:`leader` (gap and closing speed),
   :func:`collision_partner`, :func:`vehicle_state`, :func:`vehicle_lane`, :class:`VehicleIds`
   (stable ids: highway-env vehicles have none), :func:`meta_action_indexes`;
+- **drivers** — :func:`make_reactive_driver` (an NPC with a reaction time and anticipation of
+  several leaders, for :mod:`envs.traffic`);
 - **speed** — :func:`fast_neighbours` (IDM/MOBIL's neighbour search, vectorised where it is exact);
 - **isolation** — :func:`frozen_rng` (a look-ahead leaves the road's generator as it was) and
   :func:`restore_vehicle_constants` (highway-env's intersection envs rewrite class constants of
@@ -51,6 +53,7 @@ __all__ = [
     "is_npc_driver",
     "lane_count",
     "leader",
+    "make_reactive_driver",
     "meta_action_indexes",
     "observe_inner",
     "on_frames",
@@ -386,6 +389,127 @@ def is_npc_driver(vehicle: Any) -> bool:
     from highway_env.vehicle.behavior import IDMVehicle
 
     return isinstance(vehicle, IDMVehicle)
+
+
+def _reactive_class(parent: type) -> type:
+    """``parent`` (an ``IDMVehicle`` class) with a reaction time and anticipation of leaders.
+
+    - **Reaction time**: the acceleration IDM computes at a frame is applied
+      ``REACTION_FRAMES`` frames later (a FIFO of commands; until it fills, the first command is
+      held), except that a command braking harder than ``EMERGENCY_BRAKING`` is applied at once
+      (a hazard, e.g. a cut-in that MOBIL's undelayed safety check let through, is braked for
+      without the delay) and that a held braking command stops the car rather than reverse it.
+      Steering (MOBIL's lane choice and lane keeping) is not delayed.
+    - **Anticipation**: with ``ANTICIPATED_LEADERS`` = n > 1, IDM's interaction term
+      ``a (s*/d)²`` becomes ``a Σ_j w_j (s*_j / d_j)²`` over the first n vehicles ahead in the lane,
+      with d_j the centre distance to leader j, s*_j = s*(v, Δv_j) + (j − 1)(s0 + v T) and
+      w_j ∝ 1 / j² (Σ w_j = 1), where that is larger than IDM's own term (anticipation only adds
+      caution): in a uniform platoon every ratio equals s*/d, so the equilibrium gap is IDM's,
+      and a vehicle braking further ahead is reacted to before the one in front brakes. Only
+      for the vehicle's own acceleration (``ego_vehicle is self``, also inside MOBIL's
+      evaluation of its own lane change); its estimates of other drivers stay IDM's.
+
+    A subclass with no slots of its own, so an NPC's ``__class__`` can be switched to it.
+    """
+
+    class Reactive(parent):  # type: ignore[misc, valid-type]
+        __slots__ = ()
+        REACTION_FRAMES = 0
+        ANTICIPATED_LEADERS = 1
+        EMERGENCY_BRAKING = float("inf")
+        FRAME_DT = 0.1  # [s] the simulation frame
+
+        def act(self, action: Any = None) -> None:
+            super().act(action)
+            if self.REACTION_FRAMES <= 0 or self.crashed or not isinstance(self.action, dict):
+                return
+            commands = self.__dict__.setdefault("_commands", [])
+            commands.append(float(self.action["acceleration"]))
+            held = commands.pop(0) if len(commands) > self.REACTION_FRAMES else commands[0]
+            now = commands[-1]
+            if now < -self.EMERGENCY_BRAKING:  # a hazard: braked for at once, without the delay
+                held = min(held, now)
+            # A delayed braking command stops the car; it does not drive it backwards.
+            held = max(held, min(0.0, -self.speed / self.FRAME_DT))
+            self.action["acceleration"] = held
+
+        def acceleration(
+            self, ego_vehicle: Any, front_vehicle: Any = None, rear_vehicle: Any = None
+        ) -> float:
+            value = super().acceleration(ego_vehicle, front_vehicle, rear_vehicle)
+            leaders = int(self.ANTICIPATED_LEADERS)
+            if ego_vehicle is not self or front_vehicle is None or leaders <= 1:
+                return value
+            step = self.DISTANCE_WANTED + self.speed * self.TIME_WANTED
+            terms, weights, ahead = [], [], front_vehicle
+            for j in range(1, leaders + 1):
+                distance = self.lane_distance_to(ahead)
+                if distance <= 0:
+                    break
+                desired = self.desired_gap(self, ahead) + (j - 1) * step
+                terms.append((desired / max(distance, 1e-2)) ** 2)
+                weights.append(1.0 / j**2)
+                if j == leaders:
+                    break
+                ahead = self.road.neighbour_vehicles(ahead, ahead.lane_index)[0]
+                if ahead is None:
+                    break
+            if len(terms) <= 1:
+                return value
+            blended = sum(w * t for w, t in zip(weights, terms, strict=True)) / sum(weights)
+            # Anticipation only adds caution: never less braking for the car in front than IDM's.
+            return value + self.COMFORT_ACC_MAX * min(0.0, terms[0] - blended)
+
+    name = f"Reactive{parent.__name__}"
+    Reactive.__name__ = Reactive.__qualname__ = name
+    Reactive.__module__ = __name__
+    return Reactive
+
+
+_REACTIVE_CLASSES: dict[type, type] = {}
+
+
+def make_reactive_driver(
+    vehicle: Any,
+    reaction_frames: int,
+    leaders: int,
+    emergency_braking: float = math.inf,
+    frame_dt: float = 0.1,
+) -> None:
+    """Give an IDM/MOBIL NPC a reaction time and anticipation (see :func:`_reactive_class`).
+
+    The vehicle's class becomes a subclass of its own (an ``IDMVehicle`` or a subclass of it),
+    registered in this module under its name so that copies and pickles of the road keep it.
+
+    Args:
+        vehicle: an NPC for which :func:`is_npc_driver` holds.
+        reaction_frames: simulation frames between computing and applying an acceleration (≥ 0).
+        leaders: vehicles ahead in the lane that IDM reacts to (≥ 1; 1 is IDM's own).
+        emergency_braking: [m/s²] a command braking harder than this is applied at once.
+        frame_dt: [s] the simulation frame (a delayed braking command stops the car at speed 0).
+
+    Raises:
+        ValueError: a vehicle that is not an IDM NPC, or a negative delay / fewer than 1 leader.
+    """
+    if not is_npc_driver(vehicle):
+        raise ValueError(f"make_reactive_driver needs an IDMVehicle NPC; got {type(vehicle)}")
+    if reaction_frames < 0 or leaders < 1 or not emergency_braking > 0 or not frame_dt > 0:
+        raise ValueError(
+            "reaction_frames must be >= 0, leaders >= 1, emergency_braking > 0 and frame_dt > 0; "
+            f"got {reaction_frames}, {leaders}, {emergency_braking}, {frame_dt}"
+        )
+    cls = type(vehicle)
+    if cls not in _REACTIVE_CLASSES.values():
+        if cls not in _REACTIVE_CLASSES:
+            made = _reactive_class(cls)
+            globals()[made.__name__] = made
+            _REACTIVE_CLASSES[cls] = made
+        vehicle.__class__ = _REACTIVE_CLASSES[cls]
+    vehicle.REACTION_FRAMES = int(reaction_frames)
+    vehicle.ANTICIPATED_LEADERS = int(leaders)
+    vehicle.EMERGENCY_BRAKING = float(emergency_braking)
+    vehicle.FRAME_DT = float(frame_dt)
+    vehicle.__dict__.pop("_commands", None)
 
 
 def warm_up(base: Any, seconds: float, on_stand_in: Callable[[Any], None] | None = None) -> int:

@@ -28,6 +28,10 @@ lane_change_delay [s] ``LANE_CHANGE_DELAY``      time between two lane-change de
 max_imposed_braking   ``LANE_CHANGE_MAX_``       MOBIL's safety criterion b_safe [m/s²]: the
 [m/s²]                ``BRAKING_IMPOSED``        most braking a lane change may force on the
                                                  new follower (bounds cut-ins)
+reaction_time [s]     (``REACTION_FRAMES``)      between computing and applying an acceleration
+anticipation          (``ANTICIPATED_LEADERS``)  vehicles ahead IDM reacts to
+emergency_braking     (``EMERGENCY_BRAKING``)    braking harder than this skips the delay
+[m/s²]
 ====================  =========================  ==============================================
 
 The presets (:data:`PRESETS`) and why their ranges are what they are:
@@ -51,6 +55,21 @@ The presets (:data:`PRESETS`) and why their ranges are what they are:
   0.6 s (the scratch population of issue #14): at density 2.5 it piled up, 17 NPC crashes per
   NPC-hour (``benchmarks/traffic.py``), so the ranges were narrowed to these.
 
+- ``reactive`` — ``heterogeneous``'s drivers with the two human traits IDM leaves out, which the
+  Human Driver Model adds to it (Treiber, Kesting & Helbing 2006, *Delays, inaccuracies and
+  anticipation in microscopic traffic models*, Physica A 360): a **reaction time** (IDM's
+  acceleration is applied 0.4–0.8 s after it was computed) and **anticipation** of the three
+  vehicles ahead in the lane (see :func:`envs.highway.make_reactive_driver`; the blend is this
+  project's, chosen to keep IDM's equilibrium, not HDM's formula). Why it matters for
+  prediction: a driver's next 0.4–0.8 s are decided by what its leaders did before now, which
+  is in the scene's history but not in the driver's own. The ranges: brake reaction times of
+  drivers who expect to brake are about 0.7 s (Green 2000, *"How long does it take to stop?"*,
+  Transportation Human Factors 2), ordinary ones longer; the range stays short because longer
+  delays crash more NPCs here (measured in ``benchmarks/results/traffic_reactive_variants.json``).
+  Commands braking harder than 3–4 m/s² skip the delay (a hazard is braked for at once).
+  HDM's finding that anticipation compensates much of a reaction time's destabilising effect is
+  measured there too (the preset without anticipation, without the emergency override).
+
 Braking waves: each NPC is, with probability ``braking_fraction``, a braker: once, at a time
 drawn uniformly in ``braking_window`` (seconds after the reset), its target speed drops to
 ``braking_speed_factor`` × its speed for ``braking_duration`` seconds (IDM then brakes at up to
@@ -67,7 +86,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from envs.highway import frame_time, is_npc_driver, on_frames
+from envs.highway import frame_time, is_npc_driver, make_reactive_driver, on_frames
 
 __all__ = ["PRESETS", "DriverPopulation", "Population", "population"]
 
@@ -106,6 +125,20 @@ class Population:
     """[s] how long it brakes."""
     braking_speed_factor: Range = (0.2, 0.5)
     """Its target speed while braking, as a fraction of its speed when it starts."""
+    reaction_time: Range = (0.0, 0.0)
+    """[s] between perceiving and acting: IDM's acceleration applied that much later (rounded
+    to simulation frames; 0: IDM's instant reaction)."""
+    anticipation: int = 1
+    """Vehicles ahead in the lane IDM reacts to (1: IDM's own leader only)."""
+    emergency_braking: Range = (6.0, 6.0)
+    """[m/s²] with a reaction time: a command to brake harder than this is applied at once (a
+    hazard is reacted to without the delay); 6 is highway-env's ACC_MAX, the hardest command,
+    so never."""
+
+    @property
+    def reactive(self) -> bool:
+        """Whether drivers get a reaction time or anticipation (:func:`make_reactive_driver`)."""
+        return self.reaction_time[1] > 0 or self.anticipation > 1
 
     def __post_init__(self) -> None:
         for field in dataclasses.fields(self):
@@ -123,6 +156,12 @@ class Population:
             raise ValueError(
                 f"Population.braking_fraction must be in [0, 1]; got {self.braking_fraction}"
             )
+        if isinstance(self.anticipation, bool) or not isinstance(self.anticipation, int):
+            raise ValueError(
+                f"Population.anticipation must be an integer >= 1; got {self.anticipation!r}"
+            )
+        if self.anticipation < 1:
+            raise ValueError(f"Population.anticipation must be >= 1; got {self.anticipation}")
         if self.politeness[1] > 1.0:
             raise ValueError(f"Population.politeness must lie in [0, 1]; got {self.politeness}")
 
@@ -143,6 +182,12 @@ PRESETS: dict[str, Population | None] = {
         lane_change_delay=(0.5, 1.0),
         max_imposed_braking=(3.0, 6.0),
         braking_fraction=0.05,
+    ),
+    "reactive": Population(
+        "reactive",
+        reaction_time=(0.4, 0.8),
+        anticipation=3,
+        emergency_braking=(3.0, 4.0),
     ),
 }
 
@@ -228,6 +273,15 @@ class DriverPopulation(gym.Wrapper):
                 start = frame_time(base) + draw(p.braking_window)
                 end = start + draw(p.braking_duration)
                 self._brakers.append((vehicle, start, end, draw(p.braking_speed_factor)))
+            if p.reactive:
+                frequency = base.config["simulation_frequency"]
+                make_reactive_driver(
+                    vehicle,
+                    round(draw(p.reaction_time) * frequency),
+                    p.anticipation,
+                    draw(p.emergency_braking),
+                    1.0 / frequency,
+                )
         if self._brakers:
             on_frames(base, self._brake)
 

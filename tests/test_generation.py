@@ -89,3 +89,6 @@ def test_rollouts_draw_a_driver_population_from_the_mixture(tmp_path) -> None:
         for name, count in split["populations"].items():
             populations[name] = populations.get(name, 0) + count
     assert populations == {name: drawn.count(name) for name in set(drawn)}
+    assert manifest["populations"]["default"] is None  # highway-env's own drivers
+    assert tuple(manifest["populations"]["aggressive"]["max_imposed_braking"]) == (3.0, 6.0)
+    assert set(manifest["populations"]["aggressive"]) >= {"time_gap", "reaction_time", "name"}

@@ -211,3 +211,140 @@ def test_the_fast_traffic_id_runs_in_spawned_vector_envs() -> None:
     obs, *_ = envs.step(envs.action_space.sample())
     assert envs.single_observation_space.contains({k: v[0] for k, v in obs.items()})
     envs.close()
+
+
+# ------------------------------------------------------------------ reactive drivers
+
+
+def _lane_road(*cars: tuple[float, float, bool]):
+    """A straight one-lane road with IDM cars at (x, speed, lane changes?), front car last."""
+    from highway_env.road.road import Road, RoadNetwork
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    road = Road(network=RoadNetwork.straight_road_network(1), np_random=np.random.default_rng(0))
+    lane = road.network.get_lane(("0", "1", 0))
+    for x, speed, changes in cars:
+        car = IDMVehicle(road, lane.position(x, 0.0), speed=speed, target_speed=speed)
+        car.enable_lane_change = changes
+        road.vehicles.append(car)
+    return road
+
+
+def _idm_command(car, front) -> float:
+    """What plain IDM would command ``car`` now (highway-env's formula and clip)."""
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    value = IDMVehicle.acceleration(car, ego_vehicle=car, front_vehicle=front)
+    return float(np.clip(value, -car.ACC_MAX, car.ACC_MAX))
+
+
+def test_a_reactive_driver_applies_each_command_its_reaction_time_later() -> None:
+    from envs.highway import make_reactive_driver
+
+    road = _lane_road((0.0, 28.0, False), (40.0, 20.0, False))
+    follower, leader = road.vehicles
+    follower.target_speed = 30.0
+    make_reactive_driver(follower, reaction_frames=5, leaders=1)
+    assert type(follower).__name__ == "ReactiveIDMVehicle" and follower.target_speed == 30.0
+    commanded, applied = [], []
+    for _ in range(30):
+        commanded.append(_idm_command(follower, leader))
+        road.act()
+        applied.append(float(follower.action["acceleration"]))
+        road.step(0.1)
+    assert min(commanded) < -1.0  # it closes in on the slower leader and has to brake
+    assert applied[:5] == [commanded[0]] * 5  # the first command held until the queue fills
+    assert applied[5:] == pytest.approx(commanded[:-5])
+
+
+def test_hard_braking_skips_the_delay_and_a_held_command_does_not_reverse_the_car() -> None:
+    from envs.highway import make_reactive_driver
+
+    road = _lane_road((0.0, 25.0, False), (20.0, 5.0, False))  # closing at 20 m/s, 15 m apart
+    follower, leader = road.vehicles
+    make_reactive_driver(follower, reaction_frames=8, leaders=1, emergency_braking=3.0)
+    command = _idm_command(follower, leader)
+    road.act()
+    assert command < -3.0 and follower.action["acceleration"] == pytest.approx(command)
+
+    road = _lane_road((0.0, 0.3, False), (6.5, 0.0, False))  # stopped too close behind
+    follower, leader = road.vehicles
+    make_reactive_driver(follower, reaction_frames=8, leaders=1, frame_dt=0.1)
+    for _ in range(12):
+        road.act()
+        road.step(0.1)
+        assert follower.speed >= -1e-9
+
+
+def test_anticipation_keeps_idms_equilibrium_and_adds_caution_for_a_braking_car_further_ahead() -> (
+    None
+):
+    from envs.highway import make_reactive_driver
+
+    gap = 40.0  # centre to centre, all at 25 m/s: IDM's interaction term is the same for each
+    road = _lane_road((0.0, 25.0, False), (gap, 25.0, False), (2 * gap, 25.0, False))
+    follower, middle, front = road.vehicles
+    plain = _idm_command(follower, middle)
+    make_reactive_driver(follower, reaction_frames=0, leaders=3)
+    anticipating = follower.acceleration(follower, middle)
+    assert anticipating == pytest.approx(plain, abs=0.02)  # the platoon's gaps sum up
+    front.speed = 5.0  # the car two ahead brakes hard; the one in front has not yet
+    assert follower.acceleration(follower, middle) < plain - 0.3
+    front.speed, front.position = 25.0, front.position + np.array([500.0, 0.0])  # far away
+    assert follower.acceleration(follower, middle) == pytest.approx(plain)  # never less caution
+    assert follower.acceleration(middle, front) == pytest.approx(
+        _idm_command(middle, front)
+    )  # its estimate of another driver stays IDM's
+
+
+def test_make_reactive_driver_checks_its_arguments() -> None:
+    from highway_env.vehicle.kinematics import Vehicle
+
+    from envs.highway import make_reactive_driver
+
+    road = _lane_road((0.0, 25.0, False))
+    with pytest.raises(ValueError, match="needs an IDMVehicle NPC"):
+        make_reactive_driver(Vehicle(road, np.zeros(2)), 3, 1)
+    with pytest.raises(ValueError, match="reaction_frames must be >= 0, leaders >= 1"):
+        make_reactive_driver(road.vehicles[0], -1, 1)
+    with pytest.raises(ValueError, match="got 2, 0"):
+        make_reactive_driver(road.vehicles[0], 2, 0)
+    with pytest.raises(ValueError, match=r"Population\.anticipation must be an integer >= 1"):
+        Population("x", anticipation=2.5)
+    with pytest.raises(ValueError, match=r"Population\.anticipation must be >= 1"):
+        Population("x", anticipation=0)
+
+
+def test_the_reactive_preset_draws_a_reaction_time_per_npc_and_copies_keep_it() -> None:
+    import copy
+    import pickle
+
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    preset = PRESETS["reactive"]
+    env = DriverPopulation(_highway(), "reactive")
+    env.reset(seed=3)
+    base = env.unwrapped
+    npcs = [v for v in base.road.vehicles if v is not base.vehicle]
+    frames = [v.REACTION_FRAMES for v in npcs]
+    assert all(type(v).__name__ == "ReactiveIDMVehicle" and isinstance(v, IDMVehicle) for v in npcs)
+    assert all(round(preset.reaction_time[0] * 10) <= f <= round(preset.reaction_time[1] * 10)
+               for f in frames)  # fmt: skip
+    assert len(set(frames)) > 1 and {v.ANTICIPATED_LEADERS for v in npcs} == {preset.anticipation}
+    assert all(preset.emergency_braking[0] <= v.EMERGENCY_BRAKING <= preset.emergency_braking[1]
+               for v in npcs)  # fmt: skip
+    for _ in range(3):
+        env.step(1)
+    road_copy = copy.deepcopy(base.road)
+    pickled = pickle.loads(pickle.dumps(base.road))
+    for road in (road_copy, pickled):
+        twins = [v for v in road.vehicles if type(v).__name__ == "ReactiveIDMVehicle"]
+        assert [v.REACTION_FRAMES for v in twins] == frames
+        assert [v._commands for v in twins] == [v._commands for v in npcs]
+    env.reset(seed=3)
+    assert [v.REACTION_FRAMES for v in base.road.vehicles if v is not base.vehicle] == frames
+    _, info = env.reset(seed=4)
+    assert info["traffic"] == "reactive"
+    plain = DriverPopulation(_highway(), "heterogeneous")
+    plain.reset(seed=3)
+    assert all(type(v) is IDMVehicle for v in plain.unwrapped.road.vehicles[1:])

@@ -307,6 +307,7 @@ def _manifest(config: GenerationConfig, directory: Path, count_windows, wall: fl
         "format_version": 1,
         "config": config.to_dict(),
         "splits": splits,
+        "populations": _population_tables(config.traffic),
         "versions": {
             "scalenet-sim": __version__,
             "highway-env": highway_env.__version__
@@ -315,6 +316,19 @@ def _manifest(config: GenerationConfig, directory: Path, count_windows, wall: fl
             "gymnasium": gymnasium.__version__,
         },
         "generation_wall_s_last_run": wall,
+    }
+
+
+def _population_tables(names: tuple[str, ...]) -> dict[str, Any]:
+    """Each preset's parameter ranges as generated (None: highway-env's own drivers), so a
+    dataset says what its drivers were even if a preset changes later."""
+    import dataclasses
+
+    from envs.traffic import PRESETS
+
+    return {
+        name: None if PRESETS[name] is None else dataclasses.asdict(PRESETS[name])
+        for name in names
     }
 
 

@@ -1,0 +1,25 @@
+#!/bin/bash
+# Issue #14's traffic lever: do drivers with a reaction time and anticipation of several leaders
+# (envs.traffic's "reactive" preset) give SCALE-Net's interaction features something V-LSTM's
+# own history cannot see? The shipped (mixed-traffic) V-LSTM, CS-LSTM and SCALE-Net fine-tuned
+# on data/reactive with one schedule (the popweights control's: 6 epochs at 3e-4, 2 at 1e-4,
+# 6 400 windows an epoch, histories truncated as in training, seed 3). Two lanes, one thread
+# each; resumable: rerun it, each run continues from its state.pt. START holds the models
+# started from (default: the shipped scalenet_sim/checkpoints).
+. .venv/bin/activate
+START=${START:-scalenet_sim/checkpoints}
+OUT=${OUT:-runs/reactive}
+DATA=${DATA:-data/reactive}
+COMMON="--data $DATA --epochs 6 --lr 3e-4 --epochs2 2 --lr2 1e-4 --epoch-windows 6400 --balance none --truncate-history 0.5 --seed 3 --no-progress"
+run() {  # model
+  local m=$1 out=$OUT/$1
+  if [ -f $out/state.pt ]; then resume=--resume; else resume=; fi
+  OMP_NUM_THREADS=1 scalenet-sim train --out $out --model $m --init-from $START/$m $COMMON $resume >> $OUT/$m.log 2>&1
+  echo "$(date -u +%FT%TZ) end $m rc $?" >> $OUT/queue.log
+}
+mkdir -p $OUT
+echo "$(date -u +%FT%TZ) start" >> $OUT/queue.log
+run scalenet &
+( run vlstm; run cslstm ) &
+wait
+echo done
