@@ -64,11 +64,15 @@ The presets (:data:`PRESETS`) and why their ranges are what they are:
   prediction: a driver's next 0.4–0.8 s are decided by what its leaders did before now, which
   is in the scene's history but not in the driver's own. The ranges: brake reaction times of
   drivers who expect to brake are about 0.7 s (Green 2000, *"How long does it take to stop?"*,
-  Transportation Human Factors 2), ordinary ones longer; the range stays short because longer
-  delays crash more NPCs here (measured in ``benchmarks/results/traffic_reactive_variants.json``).
-  Commands braking harder than 3–4 m/s² skip the delay (a hazard is braked for at once).
-  HDM's finding that anticipation compensates much of a reaction time's destabilising effect is
-  measured there too (the preset without anticipation, without the emergency override).
+  Transportation Human Factors 2), ordinary ones longer; 0.4–0.8 s brackets the expecting
+  driver's. Commands braking harder than 3–4 m/s² skip the delay (a hazard is braked for at
+  once), and a held braking command stops a car rather than reverse it. The variants measured
+  at density 2.5 (``benchmarks/traffic.py --reactive-variants``, 8 episodes, 4.4 NPC-hours each):
+  NPC crashes per NPC-hour 1.6 (this preset), 0.9 (0.5–1.0 s), 2.3 (no emergency override),
+  1.4 (no anticipation), 2.3 (neither): 4–10 crashes per variant, too few to rank them. A first
+  version without the no-reversing rule piled up in a jam, held braking driving stopped cars
+  backwards into their followers (2.6 NPC crashes per NPC-hour at density 1.5 in 8 episodes,
+  0 with the rule).
 
 Braking waves: each NPC is, with probability ``braking_fraction``, a braker: once, at a time
 drawn uniformly in ``braking_window`` (seconds after the reset), its target speed drops to

@@ -161,6 +161,8 @@ TRAFFIC_IDS = {
     "highway-aggressive-v0": {"base_id": "highway-v0", "traffic": "aggressive"},
     "highway-interactive-fast-v0": {"base_id": "highway-fast-v0", "traffic": "heterogeneous"},
     "highway-aggressive-fast-v0": {"base_id": "highway-fast-v0", "traffic": "aggressive"},
+    "highway-reactive-v0": {"base_id": "highway-v0", "traffic": "reactive"},
+    "highway-reactive-fast-v0": {"base_id": "highway-fast-v0", "traffic": "reactive"},
 }
 
 
