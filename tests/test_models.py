@@ -192,6 +192,21 @@ def test_config_validation_names_the_field() -> None:
     with pytest.raises(ValueError, match=r"unknown model type 'gru'"):
         build_model("gru")
     assert ScaleNetConfig.from_dict(ScaleNetConfig().to_dict()) == ScaleNetConfig()
+    with pytest.raises(ValueError, match=r"ScaleNetConfig.edge_features must be one of"):
+        ScaleNetConfig(edge_features="distance")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match=r"proximity_scales must be four positive numbers"):
+        ScaleNetConfig(proximity_scales=(20.0, 4.0, 0.0, 1.0))
+    with pytest.raises(ValueError, match=r"proximity_scales must be four positive numbers"):
+        ScaleNetConfig(proximity_scales=(20.0, 4.0, 5.0))  # type: ignore[arg-type]
+    near = ScaleNetConfig(edge_features="proximity")
+    assert ScaleNetConfig.from_dict(near.to_dict()) == near
+    # checkpoints written before the edge options read as the paper's edges; others stay required
+    older = ScaleNetConfig().to_dict()
+    del older["edge_features"], older["proximity_scales"]
+    assert ScaleNetConfig.from_dict(older, complete=True).edge_features == "difference"
+    del older["gcn_features"]
+    with pytest.raises(ValueError, match=r"missing field\(s\) \['gcn_features'\]"):
+        ScaleNetConfig.from_dict(older, complete=True)
 
 
 @pytest.mark.parametrize(
@@ -201,6 +216,7 @@ def test_config_validation_names_the_field() -> None:
         ScaleNetConfig(decoder_input="none", decoder_activation="tanh"),
         ScaleNetConfig(edge_normalization="row_max", batch_norm=False, attention_filters=(2, 2, 2)),
         ScaleNetConfig(encoder_hidden=64, decoder_hidden=32, mlp_hidden=()),
+        ScaleNetConfig(edge_features="proximity", proximity_scales=(10.0, 2.0, 3.0, 0.5)),
     ],
 )
 def test_open_choices_of_the_paper_are_configurable(config, rng) -> None:
@@ -392,3 +408,36 @@ def test_cell_loop_of_a_decoder_from_zeros_and_without_input(rng) -> None:
     with torch.no_grad():
         got = model(scene)
     torch.testing.assert_close(got, expected, rtol=0, atol=2e-5)
+
+
+def test_proximity_edges_weigh_the_nearest_vehicles_most_and_keep_eq5s_diagonal() -> None:
+    from scalenet_sim.graph import build_scene_graph
+    from scalenet_sim.models.scalenet import proximity_edges
+
+    states = np.zeros((8, 4, 5))
+    states[..., 0] = np.arange(8)[:, None] * 12.0 + np.array([0.0, 15.0, 30.0, 45.0])
+    states[..., 1] = [0.0, 4.0, 0.0, 8.0]
+    states[..., 2] = 25.0
+    valid = np.ones((8, 4), bool)
+    valid[:, 3] = False
+    edges = torch.as_tensor(build_scene_graph(states, valid, ego=0).edges)
+    near = proximity_edges(edges, (20.0, 4.0, 5.0, 1.0))[-1]
+    # vehicle 1 (15 m behind vehicle 2's x... ) sees the ego at |dx| 15 m and vehicle 2 at 15 m:
+    assert near[1, 0, 0] == pytest.approx(np.exp(-15.0 / 20.0))
+    assert near[2, 0, 0] == pytest.approx(np.exp(-30.0 / 20.0))  # farther: weighs less
+    assert near[2, 1, 1] == pytest.approx(np.exp(-4.0 / 4.0))  # one lane apart laterally
+    assert near[1, 2, 2] == pytest.approx(1.0)  # same speed: closing speed 0 weighs most
+    for i in (1, 2):  # eq. 5: the diagonal is the row's sum over the others
+        others = [j for j in range(4) if j != i]
+        assert torch.allclose(near[i, i], near[i, others].sum(dim=0))
+    assert torch.equal(near[0], torch.tensor([[1.0] * 4, [0.0] * 4, [0.0] * 4, [0.0] * 4]))
+    assert near[:3, 3].abs().sum() == 0 and near[3, :3].abs().sum() == 0  # invalid: no edges
+
+
+def test_proximity_edges_change_what_scalenet_predicts_with_the_same_weights(rng) -> None:
+    scene = _tensors([highway_scene(rng, 5)])
+    paper = ScaleNet().eval()
+    near = ScaleNet(ScaleNetConfig(edge_features="proximity")).eval()
+    near.load_state_dict(paper.state_dict())
+    a, b = paper(scene), near(scene)
+    assert torch.isfinite(b).all() and not torch.allclose(a, b)

@@ -126,7 +126,9 @@ class TrajectoryConfig:
             values: field name → value (lists are accepted for tuple fields).
             source: where the dict came from, for error messages (e.g. a file name).
             complete: require every field (checkpoints do: a field left to its default could
-                silently change what the weights mean).
+                silently change what the weights mean), except the class's ``ADDED_FIELDS``:
+                fields added later, each mapped to the value that reproduces what configs
+                written before it meant.
         """
         fields = {f.name: f for f in dataclasses.fields(cls)}
         unknown = sorted(set(values) - set(fields))
@@ -135,9 +137,12 @@ class TrajectoryConfig:
                 f"{source}: unknown field(s) {unknown} for {cls.__name__}; expected a subset of "
                 f"{sorted(fields)}"
             )
-        missing = sorted(set(fields) - set(values))
+        added = getattr(cls, "ADDED_FIELDS", {})
+        missing = sorted(set(fields) - set(values) - set(added))
         if complete and missing:
             raise ValueError(f"{source}: missing field(s) {missing} of {cls.__name__}")
+        # A field added after a checkpoint was written reads as the behaviour it had then.
+        values = {**{k: v for k, v in added.items() if k not in values}, **values}
         hints = typing.get_type_hints(cls)
         converted: dict[str, Any] = {}
         for name, value in values.items():

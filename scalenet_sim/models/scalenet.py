@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass
+from types import MappingProxyType
 from typing import Literal
 
 import torch
@@ -28,9 +31,10 @@ from scalenet_sim.models.common import (
 )
 from scalenet_sim.models.egcn import EGCN, attention_from_rows
 
-__all__ = ["VLSTM", "ScaleNet", "ScaleNetConfig", "VLSTMConfig"]
+__all__ = ["VLSTM", "ScaleNet", "ScaleNetConfig", "VLSTMConfig", "proximity_edges"]
 
 DecoderInput = Literal["encoding", "none"]
+EdgeFeatures = Literal["difference", "proximity"]
 
 
 @dataclass(frozen=True)
@@ -71,12 +75,26 @@ class ScaleNetConfig(VLSTMConfig):
     """f_att of each EGCN layer (columns of W_att). Eq. 6 uses W_att only through the 4×4
     positive semi-definite matrix W_att W_attᵀ, whose rank is min(4, f_att): any f_att ≥ 4 spans
     the same family of attentions, so 4 is the largest value that adds expressiveness."""
+    edge_features: EdgeFeatures = "difference"
+    """What the attention reads: ``"difference"`` — the paper's E (eqs. 2–5, |X̄_j − X̄_i| per
+    channel), under which a row's weight grows with a neighbour's distance; ``"proximity"`` (not
+    in the paper) — ``exp(−|X̄_j − X̄_i| / s_k)`` per channel k with the scales
+    ``proximity_scales``, so the nearest vehicles (a leader, a car alongside) weigh most; its
+    diagonal follows eq. 5 on the transformed entries. Same parameters either way."""
+    proximity_scales: tuple[float, float, float, float] = (20.0, 4.0, 5.0, 1.0)
+    """[m, m, m/s, m/s] s_k of ``"proximity"`` for (x, y, vx, vy): about a car-following
+    distance, a lane width, a closing speed that matters, a lane change's lateral speed."""
     edge_normalization: EdgeNormalization = "row_sum"
     """Row normalisation Ê of the edges, see :func:`scalenet_sim.graph.normalize_edges`."""
     attention_guard: float = 1e-2
     """Relative floor of eq. 7's denominator (see ``normalize_attention`` in the egcn module)."""
     batch_norm: bool = True
     """Batch normalisation (over the valid vehicles) after the last EGCN layer, as in the paper."""
+
+    #: Fields added after checkpoints were shipped → the value configs without them meant.
+    ADDED_FIELDS = MappingProxyType(
+        {"edge_features": "difference", "proximity_scales": (20.0, 4.0, 5.0, 1.0)}
+    )
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -92,6 +110,35 @@ class ScaleNetConfig(VLSTMConfig):
         # shrinks every attention, so 1 is the largest meaningful value. Also refuses NaN.
         require_field(self, "attention_guard", 0 <= self.attention_guard <= 1, "a number in [0, 1]")
         self._check_choice("edge_normalization")
+        self._check_choice("edge_features")
+        require_field(
+            self,
+            "proximity_scales",
+            len(self.proximity_scales) == 4
+            and all(isinstance(v, int | float) and math.isfinite(v) and v > 0
+                    for v in self.proximity_scales),
+            "four positive numbers (x, y, vx, vy)",
+        )  # fmt: skip
+
+
+def proximity_edges(edges: torch.Tensor, scales: Sequence[float]) -> torch.Tensor:
+    """The ``"proximity"`` edges: ``exp(−E / s_k)`` on every pair the paper's E connects.
+
+    ``edges`` is E ``[..., N, N, 4]`` (eqs. 2–5). A pair is connected where E is nonzero in some
+    channel off the diagonal (both vehicles valid, the receiver not the ego); there the entry
+    becomes ``exp(−E[..., k] / s_k)``, elsewhere 0, and the diagonal is eq. 5 again: the row's
+    sum per channel, or 1 where that is 0.
+    """
+    n = edges.shape[-2]
+    off_diagonal = ~torch.eye(n, dtype=torch.bool, device=edges.device)
+    connected = (edges.abs().sum(dim=-1) > 0) & off_diagonal
+    scale = torch.as_tensor(scales, dtype=edges.dtype, device=edges.device)
+    near = torch.exp(-edges / scale) * connected[..., None]
+    diagonal = near.sum(dim=-2)
+    diagonal = torch.where(diagonal > 0, diagonal, 1.0)
+    return near + torch.diag_embed(diagonal.transpose(-1, -2)).permute(
+        *range(edges.dim() - 3), -2, -1, -3
+    )
 
 
 def _receiver_rows(
@@ -220,9 +267,10 @@ class ScaleNet(_Seq2Seq):
         """
         b, t, n, _ = scene.nodes.shape
         valid = scene.valid.reshape(b * t, n)
-        rows = _receiver_rows(
-            scene.edges.reshape(b * t, n, n, 4), valid, self.config.edge_normalization
-        )
+        edges = scene.edges.reshape(b * t, n, n, 4)
+        if self.config.edge_features == "proximity":
+            edges = proximity_edges(edges, self.config.proximity_scales)
+        rows = _receiver_rows(edges, valid, self.config.edge_normalization)
         hidden = scale_states(scene.nodes.reshape(b * t, n, 5), self.config)
         # Σ_k Ê[i, j, k] = Σ_k P[j, i, k]: four strided adds beat a reduction over a size-4 axis.
         channel_sum = (rows[..., 0] + rows[..., 1] + rows[..., 2] + rows[..., 3]).transpose(-1, -2)
