@@ -47,7 +47,8 @@ lane() {
     scalenet-sim train-agent --out "$out" ${args[$name]} --seed "$seed" \
       --timesteps "$steps" --vec-env dummy --no-progress $resume ${EXTRA:-} \
       >>"$runs/$name-s$seed.log" 2>&1
-    echo "$(date -u +%FT%TZ) lane $1 end $name seed $seed rc $?" >>"$runs/queue.log"
+    rc=$? # before the date substitution below, which would reset $? to 0
+    echo "$(date -u +%FT%TZ) lane $1 end $name seed $seed rc $rc" >>"$runs/queue.log"
   done
 }
 rm -rf "$runs"/*.claim

@@ -18,7 +18,8 @@ run() {  # name, model, extra args
   mkdir -p $OUT/$name
   if [ -f $out/state.pt ]; then resume=--resume; else resume=; fi
   OMP_NUM_THREADS=1 scalenet-sim train --out $out --model $m --init-from $START/$m $COMMON "$@" $resume >> $OUT/$name-$m.log 2>&1
-  echo "$(date -u +%FT%TZ) end $name $m rc $?" >> $OUT/queue.log
+  local rc=$?  # before the date substitution below, which would reset $? to 0
+  echo "$(date -u +%FT%TZ) end $name $m rc $rc" >> $OUT/queue.log
 }
 mkdir -p $OUT
 echo "$(date -u +%FT%TZ) start" >> $OUT/queue.log
