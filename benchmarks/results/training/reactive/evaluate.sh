@@ -1,12 +1,17 @@
 #!/bin/bash
-# Scores the reactive fine-tunes (train.sh) and the shipped models they started from on the same
-# 10 000 seeded windows of data/reactive's test split and of data/heldout-reactive (16 rollouts
-# of seeds no model saw). Two sets at a time, one thread each.
+# Scores the reactive fine-tunes (train.sh; its longer schedule and train_proximity.sh where
+# they exist) and the shipped models they started from on the same 10 000 seeded windows of
+# data/reactive's test split and of data/heldout-reactive (16 rollouts of seeds no model saw).
+# Two sets at a time, one thread each.
 . .venv/bin/activate
 OUT=${OUT:-benchmarks/results/training/reactive}
 RUNS=${RUNS:-runs/reactive}
 P=cv
 for m in vlstm cslstm scalenet; do P=$P,scalenet_sim/checkpoints/$m,$RUNS/$m/best; done
+for run in ${RUNS}-long/vlstm ${RUNS}-long/cslstm ${RUNS}-long/scalenet $RUNS/scalenet-seed4 $RUNS/scalenet-proximity \
+    $RUNS/scalenet-fresh-difference $RUNS/scalenet-fresh-proximity; do
+  if [ -f $run/best/config.json ]; then P=$P,$run/best; fi
+done
 one() {  # name, data, split
   OMP_NUM_THREADS=1 scalenet-sim evaluate-predictors --data $2 --split $3 --predictors $P \
     --max-windows 10000 --out $OUT/accuracy_$1.json > $OUT/accuracy_$1.log 2>&1

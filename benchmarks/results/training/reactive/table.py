@@ -1,0 +1,92 @@
+"""The README's table of the reactive-traffic fine-tune, from evaluate.sh's reports.
+
+python benchmarks/results/training/reactive/table.py
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+SETS = {"test": "data/reactive test split", "heldout": "data/heldout-reactive"}
+MODELS = {"vlstm": "V-LSTM", "cslstm": "CS-LSTM", "scalenet": "SCALE-Net"}
+
+
+def dense(values: dict) -> float:
+    """RMSE at 4 s over scenes with 8 or more vehicles (as benchmarks/accuracy.py)."""
+    total = count = 0.0
+    for n, entry in values["by_n_vehicles"].items():
+        if int(n) >= 8 and entry["vehicles"]:
+            total += entry["4s"] ** 2 * entry["vehicles"]
+            count += entry["vehicles"]
+    return (total / count) ** 0.5 if count else float("nan")
+
+
+SHIPPED, EIGHT, LONG = "scalenet_sim/checkpoints", "runs/reactive", "runs/reactive-long"
+#: run directory → (label, the V-LSTM of the same schedule that the ratio is taken against)
+RUNS = {
+    SHIPPED + "/{m}": ("{M}, shipped", SHIPPED + "/vlstm"),
+    EIGHT + "/{m}/best": ("{M}, fine-tuned 8 epochs", EIGHT + "/vlstm/best"),
+    LONG + "/{m}/best": ("{M}, fine-tuned 8 + 16 epochs", LONG + "/vlstm/best"),
+    EIGHT + "/scalenet-seed4/best": ("SCALE-Net, 8 epochs, seed 4", EIGHT + "/vlstm/best"),
+    EIGHT + "/scalenet-proximity/best": (
+        "SCALE-Net, proximity edges, fine-tuned 8 epochs",
+        EIGHT + "/vlstm/best",
+    ),
+    EIGHT + "/scalenet-fresh-difference/best": (
+        "SCALE-Net, fresh EGCN on the 8-epoch V-LSTM, 16 epochs",
+        LONG + "/vlstm/best",
+    ),
+    EIGHT + "/scalenet-fresh-proximity/best": (
+        "SCALE-Net, fresh EGCN with proximity edges, 16 epochs",
+        LONG + "/vlstm/best",
+    ),
+}
+
+
+def describe(key: str) -> tuple[str, str | None]:
+    """The row's label and its V-LSTM twin (None for CV)."""
+    if key == "cv":
+        return "CV", None
+    for pattern, (text, twin) in RUNS.items():
+        for m, pretty in MODELS.items():
+            if key == pattern.format(m=m):
+                return text.format(M=pretty), twin
+    return key, None
+
+
+def main() -> None:
+    reports = {s: json.loads((HERE / f"accuracy_{s}.json").read_text()) for s in SETS}
+    head = [f"{t}: 1 / 2 / 3 / 4 s" for t in SETS.values()]
+    head += [f"{t}: 4 s, ≥ 8 vehicles (× V-LSTM)" for t in SETS.values()]
+    print("| predictor | " + " | ".join(head) + " |")
+    print("|---|" + "---|" * (2 * len(SETS)))
+    for key in reports["test"]["results"]:
+        cells, dense_cells = [], []
+        for s in SETS:
+            results = reports[s]["results"]
+            r = results[key]["rmse"]
+            cells.append(" / ".join(f"{r[h]:.3f}" for h in ("1s", "2s", "3s", "4s")))
+            twin = describe(key)[1]
+            value = dense(results[key])
+            ratio = value / dense(results[twin]) if twin in results else float("nan")
+            dense_cells.append(f"{value:.3f}" + (f" ({ratio:.3f}×)" if ratio == ratio else ""))
+        print(f"| {describe(key)[0]} | " + " | ".join(cells + dense_cells) + " |")
+    print()
+    print("| predictor (data/heldout-reactive, 4 s) | keeps lane | changes left | changes right |")
+    print("|---|---|---|---|")
+    held = reports["heldout"]["results"]
+    for key in held:
+        by = held[key]["by_maneuver"]
+        cells = [f"{by[m]['4s']:.3f} ({by[m]['vehicles']})" for m in ("LK", "LCL", "LCR")]
+        print(f"| {describe(key)[0]} | " + " | ".join(cells) + " |")
+    print()
+    for s in SETS:
+        print(
+            s, reports[s]["windows"], "windows,", reports[s]["results"]["cv"]["vehicles"], "targets"
+        )
+
+
+if __name__ == "__main__":
+    main()
