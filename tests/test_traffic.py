@@ -226,16 +226,20 @@ def _lane_road(*cars: tuple[float, float, bool]):
     for x, speed, changes in cars:
         car = IDMVehicle(road, lane.position(x, 0.0), speed=speed, target_speed=speed)
         car.enable_lane_change = changes
+        # highway-env's defaults, set on the car: other tests' intersection envs rewrite the
+        # class constants for the whole process (envs.highway.restore_vehicle_constants)
+        car.ACC_MAX, car.COMFORT_ACC_MAX, car.COMFORT_ACC_MIN = 6.0, 3.0, -5.0
+        car.DISTANCE_WANTED, car.TIME_WANTED, car.DELTA = 5.0 + car.LENGTH, 1.5, 4.0
         road.vehicles.append(car)
     return road
 
 
-def _idm_command(car, front) -> float:
-    """What plain IDM would command ``car`` now (highway-env's formula and clip)."""
+def _idm_command(car, front, clip: bool = True) -> float:
+    """What plain IDM would command ``car`` now (highway-env's formula, and its clip)."""
     from highway_env.vehicle.behavior import IDMVehicle
 
-    value = IDMVehicle.acceleration(car, ego_vehicle=car, front_vehicle=front)
-    return float(np.clip(value, -car.ACC_MAX, car.ACC_MAX))
+    value = float(IDMVehicle.acceleration(car, ego_vehicle=car, front_vehicle=front))
+    return float(np.clip(value, -car.ACC_MAX, car.ACC_MAX)) if clip else value
 
 
 def test_a_reactive_driver_applies_each_command_its_reaction_time_later() -> None:
@@ -284,7 +288,7 @@ def test_anticipation_keeps_idms_equilibrium_and_adds_caution_for_a_braking_car_
     gap = 40.0  # centre to centre, all at 25 m/s: IDM's interaction term is the same for each
     road = _lane_road((0.0, 25.0, False), (gap, 25.0, False), (2 * gap, 25.0, False))
     follower, middle, front = road.vehicles
-    plain = _idm_command(follower, middle)
+    plain = _idm_command(follower, middle, clip=False)
     make_reactive_driver(follower, reaction_frames=0, leaders=3)
     anticipating = follower.acceleration(follower, middle)
     assert anticipating == pytest.approx(plain, abs=0.02)  # the platoon's gaps sum up
@@ -293,7 +297,7 @@ def test_anticipation_keeps_idms_equilibrium_and_adds_caution_for_a_braking_car_
     front.speed, front.position = 25.0, front.position + np.array([500.0, 0.0])  # far away
     assert follower.acceleration(follower, middle) == pytest.approx(plain)  # never less caution
     assert follower.acceleration(middle, front) == pytest.approx(
-        _idm_command(middle, front)
+        _idm_command(middle, front, clip=False)
     )  # its estimate of another driver stays IDM's
 
 
