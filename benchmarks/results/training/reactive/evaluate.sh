@@ -8,7 +8,8 @@ OUT=${OUT:-benchmarks/results/training/reactive}
 RUNS=${RUNS:-runs/reactive}
 P=cv
 for m in vlstm cslstm scalenet; do P=$P,scalenet_sim/checkpoints/$m,$RUNS/$m/best; done
-for run in ${RUNS}-long/vlstm ${RUNS}-long/cslstm ${RUNS}-long/scalenet $RUNS/scalenet-seed4 $RUNS/scalenet-proximity \
+for run in ${RUNS}-long/vlstm ${RUNS}-long/cslstm ${RUNS}-long/scalenet \
+    ${RUNS}-long-s6/vlstm ${RUNS}-long-s6/cslstm ${RUNS}-long-s6/scalenet $RUNS/scalenet-seed4 $RUNS/scalenet-proximity \
     $RUNS/scalenet-fresh-difference $RUNS/scalenet-fresh-proximity; do
   if [ -f $run/best/config.json ]; then P=$P,$run/best; fi
 done

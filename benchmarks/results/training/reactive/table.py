@@ -29,6 +29,7 @@ RUNS = {
     SHIPPED + "/{m}": ("{M}, shipped", SHIPPED + "/vlstm"),
     EIGHT + "/{m}/best": ("{M}, fine-tuned 8 epochs", EIGHT + "/vlstm/best"),
     LONG + "/{m}/best": ("{M}, fine-tuned 8 + 16 epochs", LONG + "/vlstm/best"),
+    LONG + "-s6/{m}/best": ("{M}, fine-tuned 8 + 16 epochs, seed 6", LONG + "-s6/vlstm/best"),
     EIGHT + "/scalenet-seed4/best": ("SCALE-Net, 8 epochs, seed 4", EIGHT + "/vlstm/best"),
     EIGHT + "/scalenet-proximity/best": (
         "SCALE-Net, proximity edges, fine-tuned 8 epochs",

@@ -9,7 +9,8 @@
 # epochs from the first fine-tune's best models:
 #   START=runs/reactive/ft OUT=runs/reactive-long SEED=4 \
 #     SCHEDULE="--epochs 12 --lr 3e-4 --epochs2 4 --lr2 1e-4" bash $0
-# (runs/reactive/ft/<model> -> runs/reactive/<model>/best).
+# (runs/reactive/ft/<model> -> runs/reactive/<model>/best); its second seed the same with
+# OUT=runs/reactive-long-s6 SEED=6.
 . .venv/bin/activate
 START=${START:-scalenet_sim/checkpoints}
 OUT=${OUT:-runs/reactive}
