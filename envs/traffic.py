@@ -71,8 +71,8 @@ The presets (:data:`PRESETS`) and why their ranges are what they are:
   NPC crashes per NPC-hour 1.6 (this preset), 0.9 (0.5–1.0 s), 2.3 (no emergency override),
   1.4 (no anticipation), 2.3 (neither): 4–10 crashes per variant, too few to rank them. A first
   version without the no-reversing rule piled up in a jam, held braking driving stopped cars
-  backwards into their followers (2.6 NPC crashes per NPC-hour at density 1.5 in 8 episodes,
-  0 with the rule).
+  backwards into their followers (2.6 NPC crashes per NPC-hour at density 1.5 in 8 episodes of
+  ``benchmarks/traffic.py``, 0 with the rule; a scratch run of that version, not kept).
 
 Braking waves: each NPC is, with probability ``braking_fraction``, a braker: once, at a time
 drawn uniformly in ``braking_window`` (seconds after the reset), its target speed drops to
