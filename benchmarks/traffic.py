@@ -214,6 +214,12 @@ def _plot(results: dict, path: Path) -> None:
     plt.close(fig)
 
 
+def _machine(workers: int) -> str:
+    """The machine line of a report."""
+    cpu = platform.processor() or platform.machine()
+    return f"{cpu}, {os.cpu_count()} cpus, {workers} worker processes"
+
+
 #: The reactive preset with one of its choices changed (fields of envs.traffic.Population).
 REACTIVE_VARIANTS: dict[str, dict] = {
     "reactive": {},
@@ -257,8 +263,7 @@ def reactive_variants(episodes: int, duration: float, workers: int, out: Path) -
             "seeds": [1000 + e for e in range(episodes)],
         },
         "wall_s": round(time.perf_counter() - started, 1),
-        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cpus, "
-        f"{workers} worker processes",
+        "machine": _machine(workers),
     }
     out.write_text(json.dumps(payload, indent=2) + "\n")
     for name, r in results.items():
@@ -327,8 +332,7 @@ def main() -> None:
             "cut_in_time_gap_s": CUT_IN_GAP,
         },
         "wall_s": round(time.perf_counter() - started, 1),
-        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cpus, "
-        f"{args.workers} worker processes",
+        "machine": _machine(args.workers),
     }
     args.out.write_text(json.dumps(payload, indent=2) + "\n")
     _plot(results, args.out.with_suffix(".png"))

@@ -135,10 +135,9 @@ def proximity_edges(edges: torch.Tensor, scales: Sequence[float]) -> torch.Tenso
     scale = torch.as_tensor(scales, dtype=edges.dtype, device=edges.device)
     near = torch.exp(-edges / scale) * connected[..., None]
     diagonal = near.sum(dim=-2)
-    diagonal = torch.where(diagonal > 0, diagonal, 1.0)
-    return near + torch.diag_embed(diagonal.transpose(-1, -2)).permute(
-        *range(edges.dim() - 3), -2, -1, -3
-    )
+    index = torch.arange(n, device=edges.device)
+    near[..., index, index, :] = torch.where(diagonal > 0, diagonal, 1.0)
+    return near
 
 
 def _receiver_rows(
