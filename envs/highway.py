@@ -62,6 +62,7 @@ __all__ = [
     "rollout_ego",
     "simulate_ahead",
     "simulate_env_ahead",
+    "simulate_frames",
     "skip_inner_observation",
     "vehicle_lane",
     "vehicle_state",
@@ -94,6 +95,23 @@ class _FrameHook:
         now = (self.base.steps + 1) / self.frequency
         for subscriber in self.subscribers:
             subscriber(now)
+
+
+def simulate_frames(base: Any, frames: int) -> None:
+    """Move every vehicle ``frames`` simulation frames on, with no action applied.
+
+    Exactly the per-frame work of ``AbstractEnv._simulate`` without an action: ``road.act()``,
+    ``road.step(1 / simulation_frequency)`` (frame subscribers see every frame), ``steps`` + 1.
+    No observation, reward or termination is computed. Raises ``ValueError`` for ``frames < 0``.
+    """
+    if isinstance(frames, bool) or not isinstance(frames, int | np.integer) or frames < 0:
+        raise ValueError(f"frames must be an integer >= 0; got {frames!r}")
+    dt = 1.0 / base.config["simulation_frequency"]
+    road = base.road
+    for _ in range(int(frames)):
+        road.act()
+        road.step(dt)
+        base.steps += 1
 
 
 def on_frames(base: Any, subscriber: Callable[[float], None]) -> None:
@@ -558,10 +576,7 @@ def warm_up(base: Any, seconds: float, on_stand_in: Callable[[Any], None] | None
     slot = next(i for i, v in enumerate(road.vehicles) if v is ego)
     road.vehicles[slot] = stand_in
     try:
-        for _ in range(frames):
-            road.act()
-            road.step(1.0 / frequency)
-            base.steps += 1
+        simulate_frames(base, frames)
     finally:
         road.vehicles[slot] = ego
     ego.position = np.array(stand_in.position, dtype=float)

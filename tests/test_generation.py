@@ -92,3 +92,41 @@ def test_rollouts_draw_a_driver_population_from_the_mixture(tmp_path) -> None:
     assert manifest["populations"]["default"] is None  # highway-env's own drivers
     assert tuple(manifest["populations"]["aggressive"]["max_imposed_braking"]) == (3.0, 6.0)
     assert set(manifest["populations"]["aggressive"]) >= {"time_gap", "reaction_time", "name"}
+
+
+def test_warm_up_drives_the_traffic_unrecorded_before_the_first_frame() -> None:
+    # the same rollout with and without a warm-up: highway-v0 spawns nobody after the reset, so
+    # the warmed-up rollout is the plain one's frames from the end of the warm-up on, exactly
+    long = dict(SMALL, duration=10.0)
+    for congested in (0.0, 1.0):
+        plain = rollout_highway(GenerationConfig(congested_fraction=congested, **long), 2)
+        warm = rollout_highway(
+            GenerationConfig(congested_fraction=congested, warmup_s=2.0, **long), 2
+        )
+        assert warm.source["traffic"] == plain.source["traffic"]
+        assert "warmup" not in plain.source
+        assert warm.source["warmup"]["frames"] == 20  # 2 s at 10 Hz
+        np.testing.assert_allclose(warm.time, 2.0 + np.arange(21) * 0.5)
+        np.testing.assert_array_equal(warm.states[:17], plain.states[4:])
+        np.testing.assert_array_equal(warm.valid[:17], plain.valid[4:])
+        np.testing.assert_array_equal(warm.crashed[:17], plain.crashed[4:])
+        assert warm.source["warmup"]["crashed_vehicles"] == int(plain.crashed[4].sum())
+
+
+def test_warm_up_is_checked_and_old_manifests_resume_without_it(tmp_path) -> None:
+    for bad in (-1.0, float("nan"), float("inf"), True, "5"):
+        with pytest.raises(ValueError, match=r"warmup_s must be a number of seconds >= 0"):
+            GenerationConfig(warmup_s=bad, **SMALL)
+    config = GenerationConfig(rollouts=1, seed=3, **SMALL)
+    generate_dataset(config, tmp_path, progress=False)
+    # a manifest written before warmup_s existed: the same config, resumable
+    manifest_path = tmp_path / "manifest.json"
+    manifest = json.loads(manifest_path.read_text())
+    del manifest["config"]["warmup_s"]
+    manifest_path.write_text(json.dumps(manifest))
+    generate_dataset(config, tmp_path, progress=False)
+    assert json.loads(manifest_path.read_text())["config"]["warmup_s"] == 0.0
+    # ... but not with a warm-up, which would mix two kinds of rollout in one dataset
+    manifest_path.write_text(json.dumps(manifest))
+    with pytest.raises(ValueError, match="different config"):
+        generate_dataset(GenerationConfig(rollouts=1, seed=3, warmup_s=5.0, **SMALL), tmp_path)

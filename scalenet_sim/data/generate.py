@@ -6,6 +6,8 @@ reset), recorded on the 0.5 s grid: the policy runs at 2 Hz and the simulation a
 frequency, so each step is exactly ``(simulation_frequency / 2)`` frames of
 ``1 / simulation_frequency`` s. Traffic is drawn per rollout from the configured ranges; a
 fraction of rollouts is *congested* (every vehicle's target speed drawn low, stop-and-go).
+With ``warmup_s`` > 0 the traffic first drives that long unrecorded, so the data starts after
+the spawn transient.
 
 Layout of a dataset directory::
 
@@ -28,7 +30,9 @@ import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from collections.abc import Mapping
+from types import MappingProxyType
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -72,6 +76,17 @@ class GenerationConfig:
     traffic: tuple[str, ...] = ("default",)
     """Driver populations (presets of envs.traffic) drawn uniformly per rollout; default is
     highway-env's own drivers."""
+    warmup_s: float = 0.0
+    """[s] simulated after the reset (every vehicle driving, congested target speeds already
+    set) before the first recorded frame, rounded to whole simulation frames: the spawn
+    transient (vehicles placed at 20–30 m/s and told to drive slower, gaps that no driver chose)
+    stays out of the data. Vehicles that crash during it stay on the road, crashed, as in the
+    envs' warm-up; each rollout's ``source`` says how many did. 0 (the default, which every
+    dataset generated before this field existed used) records from the reset on."""
+
+    #: Fields added after datasets were generated → the value manifests without them meant, so
+    #: such a dataset can still be resumed with the config that made it.
+    ADDED_FIELDS: ClassVar[Mapping[str, Any]] = MappingProxyType({"warmup_s": 0.0})
 
     def __post_init__(self) -> None:
         problems = []
@@ -98,6 +113,9 @@ class GenerationConfig:
             lo, hi = getattr(self, name)
             if not 0 < lo <= hi:
                 problems.append(f"{name} must be a range 0 < lo <= hi; got {(lo, hi)}")
+        warm = self.warmup_s
+        if isinstance(warm, bool) or not isinstance(warm, int | float) or not 0 <= warm < math.inf:
+            problems.append(f"warmup_s must be a number of seconds >= 0; got {warm!r}")
         if not 0.0 <= self.congested_fraction <= 1.0:
             problems.append(f"congested_fraction must be in [0, 1]; got {self.congested_fraction}")
         if len(self.split) != 3 or min(self.split) < 0 or not math.isclose(sum(self.split), 1.0):
@@ -126,6 +144,11 @@ class GenerationConfig:
             k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()
         }
 
+    def matches(self, recorded: dict[str, Any]) -> bool:
+        """Whether a manifest's ``config`` is this config (fields it predates at their
+        ``ADDED_FIELDS`` value)."""
+        return {**self.ADDED_FIELDS, **recorded} == self.to_dict()
+
 
 def _draw_traffic(config: GenerationConfig, seed: int) -> dict[str, Any]:
     rng = np.random.default_rng(seed)
@@ -151,7 +174,13 @@ def rollout_highway(config: GenerationConfig, index: int) -> Rollout:
     import gymnasium as gym
     import highway_env  # noqa: F401  (registers the ids)
 
-    from envs.highway import VehicleIds, drive_ego_by_idm, vehicle_lane, vehicle_state
+    from envs.highway import (
+        VehicleIds,
+        drive_ego_by_idm,
+        simulate_frames,
+        vehicle_lane,
+        vehicle_state,
+    )
     from envs.traffic import DriverPopulation
 
     seed = config.seed + index
@@ -181,6 +210,9 @@ def rollout_highway(config: GenerationConfig, index: int) -> Rollout:
             target = float(rng.uniform(*config.congested_speed))
             vehicle.target_speed = target
             vehicle.speed = min(vehicle.speed, target)
+    warmup_frames = round(config.warmup_s * config.simulation_frequency)
+    simulate_frames(base, warmup_frames)
+    warmup_crashed = sum(bool(vehicle.crashed) for vehicle in road.vehicles)
     ids = VehicleIds()  # column of each vehicle: 0, 1, … in order of first sight
     rows: list[dict[int, tuple[np.ndarray, int, bool]]] = []
     clock: list[float] = []
@@ -206,6 +238,8 @@ def rollout_highway(config: GenerationConfig, index: int) -> Rollout:
             states[f, n], valid[f, n], lane[f, n] = state, True, lane_id
             crashed[f, n] = bool(crash)
     source = {"env_id": config.env_id, "env_config": env_config, "traffic": traffic}
+    if warmup_frames:  # rollouts without a warm-up keep the source they always had
+        source["warmup"] = {"frames": warmup_frames, "crashed_vehicles": warmup_crashed}
     return Rollout(states, valid, lane, crashed, np.asarray(clock), seed=seed, source=source)
 
 
@@ -247,7 +281,7 @@ def generate_dataset(
     manifest_path = directory / "manifest.json"
     if manifest_path.exists():
         existing = json.loads(manifest_path.read_text())
-        if existing.get("config") != config.to_dict():
+        if not config.matches(existing.get("config") or {}):
             raise ValueError(
                 f"{manifest_path} was generated with a different config; use another directory "
                 f"(existing: {existing.get('config')}, requested: {config.to_dict()})"
