@@ -10,7 +10,10 @@
 #   START=runs/reactive/ft OUT=runs/reactive-long SEED=4 \
 #     SCHEDULE="--epochs 12 --lr 3e-4 --epochs2 4 --lr2 1e-4" bash $0
 # (runs/reactive/ft/<model> -> runs/reactive/<model>/best); its second seed the same with
-# OUT=runs/reactive-long-s6 SEED=6.
+# OUT=runs/reactive-long-s6 SEED=6. The training-length lever, 24 epochs more from the longer
+# schedule's best models (48 in all; runs/reactive-long/ft/<model> -> ../<model>/best):
+#   START=runs/reactive-long/ft OUT=runs/reactive-48 SEED=7 \
+#     SCHEDULE="--epochs 12 --lr 3e-4 --epochs2 12 --lr2 1e-4" bash $0
 . .venv/bin/activate
 START=${START:-scalenet_sim/checkpoints}
 OUT=${OUT:-runs/reactive}
