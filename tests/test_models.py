@@ -217,6 +217,7 @@ def test_config_validation_names_the_field() -> None:
         ScaleNetConfig(edge_normalization="row_max", batch_norm=False, attention_filters=(2, 2, 2)),
         ScaleNetConfig(encoder_hidden=64, decoder_hidden=32, mlp_hidden=()),
         ScaleNetConfig(edge_features="proximity", proximity_scales=(10.0, 2.0, 3.0, 0.5)),
+        ScaleNetConfig(edge_features="signed"),
     ],
 )
 def test_open_choices_of_the_paper_are_configurable(config, rng) -> None:
@@ -441,3 +442,48 @@ def test_proximity_edges_change_what_scalenet_predicts_with_the_same_weights(rng
     near.load_state_dict(paper.state_dict())
     a, b = paper(scene), near(scene)
     assert torch.isfinite(b).all() and not torch.allclose(a, b)
+
+
+def test_signed_edges_are_the_papers_with_the_sign_of_the_difference_by_hand(rng) -> None:
+    from scalenet_sim.graph import normalize_edges
+    from scalenet_sim.models.scalenet import _receiver_rows, signed_rows
+
+    scene = _tensors([highway_scene(rng, 6)])
+    nodes, edges, valid = scene.nodes[0, -1], scene.edges[0, -1], scene.valid[0, -1]
+    got = signed_rows(_receiver_rows(edges[None], valid[None], "row_sum"), nodes[None])[0]
+    normed = normalize_edges(edges, valid)  # Ê[l, i, k]: from i to receiver l
+    n = len(nodes)
+    for i in range(n):
+        for r in range(n):  # r: the receiver
+            for k in range(4):
+                sign = -1.0 if i != r and nodes[i, k] < nodes[r, k] else 1.0
+                assert got[i, r, k] == pytest.approx(sign * float(normed[r, i, k]), abs=1e-6)
+    # a receiver's absolute weights per channel still sum to 1, half of it its own (eq. 5)
+    receiver = int(torch.nonzero(valid & (torch.arange(n) != int(scene.ego[0])))[0])
+    torch.testing.assert_close(got[:, receiver].abs().sum(0), torch.ones(4))
+    torch.testing.assert_close(got[receiver, receiver], torch.full((4,), 0.5))
+
+
+def test_signed_edges_tell_a_leader_from_a_follower_where_the_papers_cannot() -> None:
+    from scalenet_sim.models.scalenet import _receiver_rows, signed_rows
+
+    def scene(other_dx: float) -> object:  # the ego, a target 30 m ahead, a car at target + dx
+        states = np.zeros((8, 3, 5))
+        states[..., 0] = np.arange(8)[:, None] * 12.5 + np.array([0.0, 30.0, 30.0 + other_dx])
+        states[..., 1] = [0.0, 4.0, 4.0]
+        states[..., 2] = 25.0
+        return _tensors([(states, np.ones((8, 3), bool))])
+
+    ahead, behind = scene(12.0), scene(-12.0)
+    # the weight from the car to the target (vehicle 1), every step, channel x
+    cases = (("ahead", ahead), ("behind", behind))
+    rows = {k: _receiver_rows(s.edges[0], s.valid[0], "row_sum") for k, s in cases}
+    paper = {k: rows[k][:, 2, 1, 0] for k, _ in cases}
+    signed = {k: signed_rows(rows[k], s.nodes[0])[:, 2, 1, 0] for k, s in cases}
+    assert torch.equal(paper["ahead"], paper["behind"])  # |Δx| alike: the edges cannot tell
+    assert (signed["ahead"] > 0).all() and torch.equal(signed["behind"], -signed["ahead"])
+    torch.manual_seed(0)
+    model = ScaleNet().eval()
+    signed_model = ScaleNet(ScaleNetConfig(edge_features="signed")).eval()
+    signed_model.load_state_dict(model.state_dict())
+    assert not torch.allclose(signed_model.interaction(ahead), model.interaction(ahead))

@@ -34,7 +34,7 @@ from scalenet_sim.models.egcn import EGCN, attention_from_rows
 __all__ = ["VLSTM", "ScaleNet", "ScaleNetConfig", "VLSTMConfig", "proximity_edges"]
 
 DecoderInput = Literal["encoding", "none"]
-EdgeFeatures = Literal["difference", "proximity"]
+EdgeFeatures = Literal["difference", "proximity", "signed"]
 
 
 @dataclass(frozen=True)
@@ -80,7 +80,11 @@ class ScaleNetConfig(VLSTMConfig):
     channel), under which a row's weight grows with a neighbour's distance; ``"proximity"`` (not
     in the paper) — ``exp(−|X̄_j − X̄_i| / s_k)`` per channel k with the scales
     ``proximity_scales``, so the nearest vehicles (a leader, a car alongside) weigh most; its
-    diagonal follows eq. 5 on the transformed entries. Same parameters either way."""
+    diagonal follows eq. 5 on the transformed entries; ``"signed"`` (not in the paper) — the
+    paper's entries with the sign of ``X̄_j − X̄_i`` put back (a car ahead and one behind at the
+    same distance get opposite weights instead of equal ones), normalised by the same row sums
+    of |E| (so the diagonal of eq. 5 still weighs 1/2 and each row's absolute weights sum to 1).
+    Same parameters in every case."""
     proximity_scales: tuple[float, float, float, float] = (20.0, 4.0, 5.0, 1.0)
     """[m, m, m/s, m/s] s_k of ``"proximity"`` for (x, y, vx, vy): about a car-following
     distance, a lane width, a closing speed that matters, a lane change's lateral speed."""
@@ -138,6 +142,19 @@ def proximity_edges(edges: torch.Tensor, scales: Sequence[float]) -> torch.Tenso
     index = torch.arange(n, device=edges.device)
     near[..., index, index, :] = torch.where(diagonal > 0, diagonal, 1.0)
     return near
+
+
+def signed_rows(rows: torch.Tensor, nodes: torch.Tensor) -> torch.Tensor:
+    """The ``"signed"`` edges in the receiver layout: ``P[g, i, l, k] · sign(X_i,k − X_l,k)``.
+
+    ``rows`` is P of :func:`_receiver_rows` (``P[g, i, l, k] = Ê[g, l, i, k]``, the context from
+    ``i`` to ``l``, ``|X̄_i − X̄_l|`` before normalisation) and ``nodes`` X ``[G, N, 5]`` (eq. 1).
+    X̄ is X's (x, y, vx, vy). The diagonal (and any tie, where the entry is 0 anyway) keeps its
+    sign: +1.
+    """
+    bar = nodes[..., :4]
+    difference = bar[..., :, None, :] - bar[..., None, :, :]  # [G, i, l, k] = X_i − X_l
+    return torch.where(difference < 0, -rows, rows)
 
 
 def _receiver_rows(
@@ -270,6 +287,8 @@ class ScaleNet(_Seq2Seq):
         if self.config.edge_features == "proximity":
             edges = proximity_edges(edges, self.config.proximity_scales)
         rows = _receiver_rows(edges, valid, self.config.edge_normalization)
+        if self.config.edge_features == "signed":
+            rows = signed_rows(rows, scene.nodes.reshape(b * t, n, 5))
         hidden = scale_states(scene.nodes.reshape(b * t, n, 5), self.config)
         # Σ_k Ê[i, j, k] = Σ_k P[j, i, k]: four strided adds beat a reduction over a size-4 axis.
         channel_sum = (rows[..., 0] + rows[..., 1] + rows[..., 2] + rows[..., 3]).transpose(-1, -2)
