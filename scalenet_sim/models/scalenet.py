@@ -283,18 +283,7 @@ class ScaleNet(_Seq2Seq):
         """
         b, t, n, _ = scene.nodes.shape
         valid = scene.valid.reshape(b * t, n)
-        edges = scene.edges.reshape(b * t, n, n, 4)
-        if self.config.edge_features == "proximity":
-            edges = proximity_edges(edges, self.config.proximity_scales)
-        rows = _receiver_rows(edges, valid, self.config.edge_normalization)
-        if self.config.edge_features == "signed":
-            rows = signed_rows(rows, scene.nodes.reshape(b * t, n, 5))
-        hidden = scale_states(scene.nodes.reshape(b * t, n, 5), self.config)
-        # Σ_k Ê[i, j, k] = Σ_k P[j, i, k]: four strided adds beat a reduction over a size-4 axis.
-        channel_sum = (rows[..., 0] + rows[..., 1] + rows[..., 2] + rows[..., 3]).transpose(-1, -2)
-        for layer in self.egcn:
-            logits = attention_from_rows(rows, layer.w_att)
-            hidden = layer(hidden, None, valid, logits, channel_sum)
+        hidden = self.egcn_layers(scene)[-1]
         if self.norm is not None and not self.training:
             # Eval: an affine map per channel, the same for every row; padded rows stay 0.
             normed = nn.functional.batch_norm(
@@ -313,6 +302,28 @@ class ScaleNet(_Seq2Seq):
             normed[valid] = self.norm(hidden[valid])
             hidden = normed
         return hidden.reshape(b, t, n, -1)
+
+    def egcn_layers(self, scene: SceneTensors) -> list[torch.Tensor]:
+        """``[H^0, H^1, …, H^L]`` before the batch norm, each ``[B·T, N, f]`` (0 where invalid).
+
+        H^0 is the scaled node features the first layer reads; :meth:`interaction` normalises
+        H^L. For probes of what each layer holds (``benchmarks/egcn_probe.py``).
+        """
+        b, t, n, _ = scene.nodes.shape
+        valid = scene.valid.reshape(b * t, n)
+        edges = scene.edges.reshape(b * t, n, n, 4)
+        if self.config.edge_features == "proximity":
+            edges = proximity_edges(edges, self.config.proximity_scales)
+        rows = _receiver_rows(edges, valid, self.config.edge_normalization)
+        if self.config.edge_features == "signed":
+            rows = signed_rows(rows, scene.nodes.reshape(b * t, n, 5))
+        hidden = [scale_states(scene.nodes.reshape(b * t, n, 5), self.config)]
+        # Σ_k Ê[i, j, k] = Σ_k P[j, i, k]: four strided adds beat a reduction over a size-4 axis.
+        channel_sum = (rows[..., 0] + rows[..., 1] + rows[..., 2] + rows[..., 3]).transpose(-1, -2)
+        for layer in self.egcn:
+            logits = attention_from_rows(rows, layer.w_att)
+            hidden.append(layer(hidden[-1], None, valid, logits, channel_sum))
+        return hidden
 
     def step_features(self, scene: SceneTensors, histories: Histories) -> torch.Tensor:
         """Each target's row of H^L at every history step of its run, ``[M, T, f_gcn^L]``."""

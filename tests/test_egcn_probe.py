@@ -1,0 +1,72 @@
+"""benchmarks/egcn_probe.py: its quantities, its R² and its smoothing measure."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+@pytest.fixture(scope="module")
+def probe():
+    sys.path.insert(0, str(BENCHMARKS))  # its sibling imports, as when run as a script
+    try:
+        spec = importlib.util.spec_from_file_location("egcn_probe", BENCHMARKS / "egcn_probe.py")
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+    finally:
+        sys.path.remove(str(BENCHMARKS))
+    return module
+
+
+def test_leader_and_follower_quantities_come_from_the_own_lane_slots(probe) -> None:
+    t = 8
+    positions = [(-30.0, 0.0), (0.0, 0.0), (20.0, 0.0), (-12.0, 0.0), (10.0, 4.0)]
+    speeds = [25.0, 24.0, 20.0, 27.0, 30.0]
+    states = torch.zeros(1, t, len(positions), 5, dtype=torch.float64)
+    for j, ((x, y), v) in enumerate(zip(positions, speeds, strict=True)):
+        states[0, :, j, 0], states[0, :, j, 1], states[0, :, j, 2] = x, y, v
+    valid = torch.ones(1, t, len(positions), dtype=torch.bool)
+    features = probe.neighbour_features(states, valid, torch.tensor([0, 0]), torch.tensor([1, 2]))
+    near = probe.neighbour_targets(features)
+    assert set(near) == set(probe.QUANTITIES)
+    present, value = near["leader_dx"]
+    assert present.tolist() == [True, False] and value[0] == pytest.approx(20.0)
+    assert near["leader_dvx"][1][0] == pytest.approx(-4.0)  # the leader is 4 m/s slower
+    present, value = near["follower_dx"]
+    assert present.tolist() == [True, True] and value.tolist() == pytest.approx([-12.0, -20.0])
+    assert near["follower_dvx"][1].tolist() == pytest.approx([3.0, 4.0])  # 27 - 24, 24 - 20
+
+
+def test_r2_is_high_for_a_readable_quantity_and_near_zero_for_noise(probe) -> None:
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(3000, 4))
+    part = rng.integers(0, 5, 3000).clip(2, 4) - 2  # 60 / 20 / 20
+    readable = np.tanh(x[:, 0]) * 3 + x[:, 1] ** 2
+    assert probe.fit_r2(x, readable, part, seed=0, epochs=40) > 0.95
+    noise = rng.normal(size=3000)
+    assert abs(probe.fit_r2(x, noise, part, seed=0, epochs=40)) < 0.05
+
+
+def test_within_scene_share_is_zero_for_smoothed_scenes_and_one_for_shared_means(probe) -> None:
+    rng = np.random.default_rng(1)
+    means = rng.normal(size=(50, 3))
+    smoothed = np.stack((np.zeros((50, 3)), means), 1)  # every vehicle alike within a scene
+    assert probe.within_scene_share(smoothed) == 0.0
+    spread = np.stack((np.ones((50, 3)), np.zeros((50, 3))), 1)  # scenes alike on average
+    assert probe.within_scene_share(spread) == 1.0
+
+
+def test_checkpoint_arguments_are_name_equals_directory(probe) -> None:
+    import argparse
+
+    assert probe.named_checkpoint("paper=runs/x/best") == ("paper", Path("runs/x/best"))
+    for bad in ("runs/x/best", "=runs/x", "paper="):
+        with pytest.raises(argparse.ArgumentTypeError, match="expected NAME=DIR"):
+            probe.named_checkpoint(bad)
