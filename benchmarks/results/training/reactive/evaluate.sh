@@ -1,7 +1,8 @@
 #!/bin/bash
-# Scores the reactive fine-tunes (train.sh; its longer schedule and train_proximity.sh where
-# they exist) and the shipped models they started from on the same 10 000 seeded windows of
-# data/reactive's test split and of data/heldout-reactive (16 rollouts of seeds no model saw).
+# Scores the reactive fine-tunes (train.sh and its longer schedules; train_proximity.sh,
+# train_fresh.sh and train_signed.sh where they exist) and the shipped models they started
+# from on the same 10 000 seeded windows of data/reactive's test split and of
+# data/heldout-reactive (16 rollouts of seeds no model saw).
 # Two sets at a time, one thread each.
 . .venv/bin/activate
 OUT=${OUT:-benchmarks/results/training/reactive}
@@ -10,7 +11,8 @@ P=cv
 for m in vlstm cslstm scalenet; do P=$P,scalenet_sim/checkpoints/$m,$RUNS/$m/best; done
 for run in ${RUNS}-long/vlstm ${RUNS}-long/cslstm ${RUNS}-long/scalenet \
     ${RUNS}-long-s6/vlstm ${RUNS}-long-s6/cslstm ${RUNS}-long-s6/scalenet $RUNS/scalenet-seed4 $RUNS/scalenet-proximity \
-    $RUNS/scalenet-fresh-difference $RUNS/scalenet-fresh-proximity; do
+    $RUNS/scalenet-fresh-difference $RUNS/scalenet-fresh-proximity \
+    ${RUNS}-48/vlstm ${RUNS}-48/cslstm ${RUNS}-48/scalenet $RUNS/scalenet-fresh-signed; do
   if [ -f $run/best/config.json ]; then P=$P,$run/best; fi
 done
 one() {  # name, data, split

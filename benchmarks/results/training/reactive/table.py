@@ -43,6 +43,14 @@ RUNS = {
         "SCALE-Net, fresh EGCN with proximity edges, 16 epochs",
         LONG + "/vlstm/best",
     ),
+    EIGHT + "/scalenet-fresh-signed/best": (
+        "SCALE-Net, fresh EGCN with signed edges, 16 epochs",
+        LONG + "/vlstm/best",
+    ),
+    "runs/reactive-48/{m}/best": (
+        "{M}, fine-tuned 8 + 16 + 24 epochs",
+        "runs/reactive-48/vlstm/best",
+    ),
 }
 
 
