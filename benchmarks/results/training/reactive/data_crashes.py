@@ -1,17 +1,18 @@
 """Where the vehicles of a generated dataset crash: the README's "Crashes in the data" bullet.
 
-python benchmarks/results/training/reactive/data_crashes.py [DATASET_SPLIT_DIR ...]
+python benchmarks/results/training/reactive/data_crashes.py [DATASET_SPLIT_DIR ...] [--out F]
 
 Per rollout of each split directory (default: data/reactive's train split): vehicles that crash,
-split by whether their first crashed frame is in the first 2 s and by congested / free-flow
+split by whether their first crashed frame is in the first 2 s of the recording (a vehicle that
+crashed during a ``--warmup-s`` warm-up counts at its first frame) and by congested / free-flow
 rollouts, and the free-flow crash rate after 2 s per vehicle-hour (0.5 s frames). Writes
-data_crashes.json next to this script.
+``--out`` (default data_crashes.json next to this script).
 """
 
 from __future__ import annotations
 
+import argparse
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +30,7 @@ def count(directory: Path) -> dict:
     for path in sorted(directory.glob("*.npz")):
         rollout = load_rollout(path)
         crashed, time = np.asarray(rollout.crashed), np.asarray(rollout.time)
+        time = time - time[0]  # from the first recorded frame (the end of any warm-up)
         regime = "congested" if rollout.source["traffic"].get("congested") else "free"
         out["rollouts"][regime] += 1
         first = time[crashed.argmax(axis=0)[crashed.any(axis=0)]]
@@ -45,9 +47,16 @@ def count(directory: Path) -> dict:
 
 
 def main() -> None:
-    dirs = [Path(a) for a in sys.argv[1:]] or [Path("data/reactive/rollouts/train")]
-    report = {str(d): count(d) for d in dirs}
-    (HERE / "data_crashes.json").write_text(json.dumps(report, indent=2) + "\n")
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    default = [Path("data/reactive/rollouts/train")]
+    parser.add_argument("dirs", nargs="*", type=Path, default=default)
+    parser.add_argument("--out", type=Path, default=HERE / "data_crashes.json")
+    args = parser.parse_args()
+    missing = [str(d) for d in args.dirs if not d.is_dir()]
+    if missing:
+        parser.error(f"not a directory of rollouts: {missing}")
+    report = {str(d): count(d) for d in args.dirs}
+    args.out.write_text(json.dumps(report, indent=2) + "\n")
     print(json.dumps(report, indent=2))
 
 
