@@ -1,9 +1,9 @@
-r"""What does SCALE-Net's EGCN embedding know about a target's leader and follower? A probe.
+r"""What do SCALE-Net's EGCN layers (and CS-LSTM's social context) know about a target's leader?
 
 IDM, the driver model of every highway-env NPC, accelerates on the gap to the leader and the
 closing speed to it; MOBIL weighs the leader and follower too. A predictor's interaction features
-help only as far as they carry such quantities. This benchmark asks, layer by layer, how much of
-them a trained SCALE-Net's EGCN embedding H^l of a target holds:
+help only as far as they carry such quantities. This benchmark asks how much of them what a
+trained model passes on about a target holds:
 
 1. Targets: every target with the full history and future in a sample of the dataset's windows
    (as ``interaction_headroom.py``) that has a leader (resp. a follower) in its own lane — the
@@ -11,16 +11,18 @@ them a trained SCALE-Net's EGCN embedding H^l of a target holds:
    step (``interaction_headroom.neighbour_features``).
 2. Quantities, at the last history step, in the scene's ego frame: the leader's gap Δx and
    closing speed Δvx (leader − target), the follower's the same.
-3. Inputs: ``own`` — the target's node features X_i (eq. 1, scaled as the first layer reads them);
-   ``own+H^l`` — plus its row of layer l's output (before the batch norm), l = 1…L.
+3. Inputs, at the last history step: ``own`` — the target's node features X_i (eq. 1, scaled as
+   SCALE-Net's first layer reads them), the same for every model; ``own+H<l>`` — plus its row of
+   SCALE-Net's EGCN layer l (before the batch norm), l = 1…L; ``own+social`` — plus CS-LSTM's
+   pooled social context (its neighbours' encodings placed on the grid, convolved, pooled).
 4. A small MLP (2 × 128 ReLU, Adam 1e-3, early stopping) per (input, quantity), fitted on 60 % of
    the windows, stopped on 20 %, scored on the other 20 % (split by window, so targets of one
    scene stay on one side): R² = 1 − MSE / Var on the scored part.
 
-R² of ``own+H^l`` above ``own`` is what layer l adds about that neighbour. The report also gives
-each layer's *within-scene variance share* (per channel, the variance across a scene's vehicles
-over the total, median over channels), which is near 0 where a graph convolution has smoothed
-every vehicle to the same embedding.
+R² of ``own+<embedding>`` above ``own`` is what the embedding adds about that neighbour. The
+report also gives each input's *within-scene variance share* over the targets (per channel, the
+variance across the targets of one window over the total, median over channels), near 0 where
+a layer gives every vehicle of a scene the same embedding (over-smoothing).
 
     python benchmarks/egcn_probe.py --data data/reactive --out OUT.json \
         --checkpoint paper=runs/reactive-long/scalenet/best \
@@ -44,6 +46,9 @@ from rl_speed import cpu_model
 from torch import nn
 
 from scalenet_sim.checkpoint import load_checkpoint
+from scalenet_sim.graph import SceneTensors
+from scalenet_sim.models.common import gather_histories, scale_states
+from scalenet_sim.models.cslstm import CSLSTM
 from scalenet_sim.models.scalenet import ScaleNet
 from scalenet_sim.training import WindowDataset, collate
 
@@ -66,53 +71,67 @@ def neighbour_targets(features: torch.Tensor) -> dict[str, tuple[torch.Tensor, t
     return out
 
 
+def embeddings(
+    model: ScaleNet | CSLSTM, scene: SceneTensors, full: torch.Tensor
+) -> dict[str, torch.Tensor]:
+    """What a model passes on about each target of ``full`` (``[B, N]``), at the last step.
+
+    ``own``: its node features X_i (eq. 1, scaled as SCALE-Net's first layer reads them), the
+    same for every model; SCALE-Net: ``H1`` … ``HL``, its row of each EGCN layer's output
+    (before the batch norm); CS-LSTM: ``social``, its pooled social context (the decoder's
+    input besides the target's own dynamics).
+    """
+    scene_b, vehicle = torch.nonzero(full, as_tuple=True)
+    b, t, n, _ = scene.nodes.shape
+    own = scale_states(scene.nodes[:, -1], model.config)[scene_b, vehicle]
+    if isinstance(model, CSLSTM):
+        return {"own": own, "social": model.social_context(scene, gather_histories(scene, full))[1]}
+    layers = model.egcn_layers(scene)[1:]
+    out = {"own": own}
+    for k, h in enumerate(layers, 1):
+        out[f"H{k}"] = h.reshape(b, t, n, -1)[:, -1][scene_b, vehicle]
+    return out
+
+
 @torch.no_grad()
 def collect(
-    dataset: WindowDataset, indices: np.ndarray, model: ScaleNet, batch_size: int = 100
+    dataset: WindowDataset, indices: np.ndarray, model: ScaleNet | CSLSTM, batch_size: int = 100
 ) -> dict[str, np.ndarray]:
-    """Per target: its window, each layer's row at the last step and the neighbour quantities.
-
-    Per (scene, layer): the within-scene variance and mean of every channel (``spread<k>``).
-    """
-    layers = len(model.egcn) + 1
-    rows: dict[str, list] = {"window": [], **{f"h{k}": [] for k in range(layers)}}
-    rows.update({f"{q}_{part}": [] for q in QUANTITIES for part in ("present", "value")})
-    spread: dict[int, list] = {k: [] for k in range(layers)}
+    """Per target: its window, scene, :func:`embeddings` and the neighbour quantities."""
+    rows: dict[str, list] = {"window": [], "scene": []}
     for start in range(0, len(indices), batch_size):
         chosen = indices[start : start + batch_size]
         batch = collate([dataset[int(i)] for i in chosen], dataset.radius)
         scene = batch.scene
-        b, t, n, _ = scene.nodes.shape
         full = scene.target & scene.valid.all(1) & batch.future_valid.all(-1)
         scene_b, vehicle = torch.nonzero(full, as_tuple=True)
-        hidden = model.egcn_layers(scene)
-        valid_last = scene.valid[:, -1]
-        for k, h in enumerate(hidden):
-            last = h.reshape(b, t, n, -1)[:, -1]
-            rows[f"h{k}"].append(last[scene_b, vehicle])
-            for g in range(b):
-                members = last[g][valid_last[g]]
-                if len(members) >= 2:
-                    spread[k].append(torch.stack((members.var(0, unbiased=False), members.mean(0))))
+        for name, value in embeddings(model, scene, full).items():
+            rows.setdefault(f"x_{name}", []).append(value)
         near = neighbour_targets(
             neighbour_features(scene.states_last, scene.valid, scene_b, vehicle)
         )
         for name, (present, value) in near.items():
-            rows[f"{name}_present"].append(present)
-            rows[f"{name}_value"].append(value)
+            rows.setdefault(f"{name}_present", []).append(present)
+            rows.setdefault(f"{name}_value", []).append(value)
         rows["window"].append(torch.as_tensor(chosen)[scene_b])
-    out = {k: torch.cat(v).numpy() for k, v in rows.items()}
-    for k, stats in spread.items():
-        out[f"spread{k}"] = torch.stack(stats).double().numpy()  # [scenes, 2, f]
-    return out
+        rows["scene"].append(start + scene_b)
+    return {k: torch.cat(v).numpy() for k, v in rows.items()}
 
 
-def within_scene_share(stats: np.ndarray) -> float:
-    """Median over channels of within-scene variance / (within + between-scene variance)."""
-    within = stats[:, 0].mean(0)
-    between = stats[:, 1].var(0)
-    total = within + between
-    return float(np.median(np.where(total > 0, within / np.maximum(total, 1e-300), 0.0)))
+def within_scene_share(x: np.ndarray, scene: np.ndarray) -> float:
+    """Median over channels of within-scene variance / total variance of the rows ``x``.
+
+    ``scene`` labels each row (a target); scenes with a single target add no within-scene
+    variance but count in the total.
+    """
+    total = x.var(0)
+    means = np.zeros_like(x)
+    for label in np.unique(scene):
+        rows = scene == label
+        means[rows] = x[rows].mean(0)
+    within = ((x - means) ** 2).mean(0)
+    share = np.where(total > 0, within / np.maximum(total, 1e-300), 0.0)
+    return float(np.median(share))
 
 
 def fit_r2(x: np.ndarray, y: np.ndarray, part: np.ndarray, seed: int, epochs: int) -> float:
@@ -150,8 +169,8 @@ def fit_r2(x: np.ndarray, y: np.ndarray, part: np.ndarray, seed: int, epochs: in
     return float(1.0 - residual.square().mean() / yt[score].var(unbiased=False))
 
 
-def probe(data: dict[str, np.ndarray], layers: int, seed: int, epochs: int) -> dict:
-    """R² of every (input, quantity) and each layer's within-scene variance share."""
+def probe(data: dict[str, np.ndarray], seed: int, epochs: int) -> dict:
+    """R² of ``own`` and of ``own`` + each embedding per quantity; within-scene shares."""
     windows = np.unique(data["window"])
     order = np.random.default_rng(seed).permutation(len(windows))
     window_part = np.empty(len(windows), dtype=np.int64)
@@ -159,9 +178,13 @@ def probe(data: dict[str, np.ndarray], layers: int, seed: int, epochs: int) -> d
     part_of_window = dict(zip(windows.tolist(), window_part.tolist(), strict=True))
     # fifths 0-2 fit, 3 stops, 4 scores
     part = np.array([min(max(part_of_window[w] - 2, 0), 2) for w in data["window"].tolist()])
+    names = [k[2:] for k in data if k.startswith("x_")]
     result: dict = {"within_scene_variance_share": {}, "r2": {}, "targets": {}}
-    for k in range(layers):
-        result["within_scene_variance_share"][f"H{k}"] = within_scene_share(data[f"spread{k}"])
+    for name in names:
+        result["within_scene_variance_share"][name] = within_scene_share(
+            data[f"x_{name}"], data["scene"]
+        )
+    own = data["x_own"]
     for quantity in QUANTITIES:
         present = data[f"{quantity}_present"]
         y = data[f"{quantity}_value"][present]
@@ -171,10 +194,10 @@ def probe(data: dict[str, np.ndarray], layers: int, seed: int, epochs: int) -> d
             "stop": int((parts == 1).sum()),
             "score": int((parts == 2).sum()),
         }
-        scores = {"own": fit_r2(data["h0"][present], y, parts, seed, epochs)}
-        for k in range(1, layers):
-            x = np.concatenate((data["h0"][present], data[f"h{k}"][present]), 1)
-            scores[f"own+H{k}"] = fit_r2(x, y, parts, seed, epochs)
+        scores = {"own": fit_r2(own[present], y, parts, seed, epochs)}
+        for name in names[1:]:
+            x = np.concatenate((own[present], data[f"x_{name}"][present]), 1)
+            scores[f"own+{name}"] = fit_r2(x, y, parts, seed, epochs)
         result["r2"][quantity] = scores
     return result
 
@@ -197,7 +220,7 @@ def main() -> None:
         required=True,
         type=named_checkpoint,
         metavar="NAME=DIR",
-        help="a SCALE-Net checkpoint to probe (repeatable)",
+        help="a SCALE-Net or CS-LSTM checkpoint to probe (repeatable)",
     )
     parser.add_argument("--windows", type=int, default=3000, help="windows sampled")
     parser.add_argument("--epochs", type=int, default=150, help="MLP epochs at most")
@@ -210,8 +233,9 @@ def main() -> None:
     models = {}
     for name, path in args.checkpoint:
         model, _ = load_checkpoint(path)
-        if not isinstance(model, ScaleNet):
-            parser.error(f"--checkpoint {name}={path} is a {type(model).__name__}, not SCALE-Net")
+        if not isinstance(model, ScaleNet | CSLSTM):
+            kind = type(model).__name__
+            parser.error(f"--checkpoint {name}={path} is a {kind}, not SCALE-Net or CS-LSTM")
         models[name] = model.eval()
     torch.set_num_threads(1)
     started = time.time()
@@ -229,8 +253,10 @@ def main() -> None:
     report["args"]["checkpoint"] = {name: str(path) for name, path in args.checkpoint}
     for name, model in models.items():
         data = collect(dataset, indices, model)
-        result = probe(data, len(model.egcn) + 1, args.seed, args.epochs)
-        result["edge_features"] = model.config.edge_features
+        result = probe(data, args.seed, args.epochs)
+        result["model"] = model.model_type
+        if isinstance(model, ScaleNet):
+            result["edge_features"] = model.config.edge_features
         report["checkpoints"][name] = result
         print(name, json.dumps(result["r2"]), flush=True)
     report["wall_s"] = time.time() - started

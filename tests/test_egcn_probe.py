@@ -56,11 +56,32 @@ def test_r2_is_high_for_a_readable_quantity_and_near_zero_for_noise(probe) -> No
 
 def test_within_scene_share_is_zero_for_smoothed_scenes_and_one_for_shared_means(probe) -> None:
     rng = np.random.default_rng(1)
-    means = rng.normal(size=(50, 3))
-    smoothed = np.stack((np.zeros((50, 3)), means), 1)  # every vehicle alike within a scene
-    assert probe.within_scene_share(smoothed) == 0.0
-    spread = np.stack((np.ones((50, 3)), np.zeros((50, 3))), 1)  # scenes alike on average
-    assert probe.within_scene_share(spread) == 1.0
+    scene = np.repeat(np.arange(50), 4)
+    smoothed = np.repeat(rng.normal(size=(50, 3)), 4, axis=0)  # every target alike in a scene
+    assert probe.within_scene_share(smoothed, scene) == 0.0
+    spread = rng.normal(size=(200, 3))
+    spread -= np.repeat(spread.reshape(50, 4, 3).mean(1), 4, axis=0)  # scenes alike on average
+    assert probe.within_scene_share(spread, scene) == pytest.approx(1.0)
+    half = np.c_[np.repeat(np.tile([-1.0, 1.0], 25), 4), np.tile([-1.0, 1.0, -1.0, 1.0], 50)]
+    half = half[:, :1] + half[:, 1:]  # between- and within-scene variance 1 each
+    assert probe.within_scene_share(half, scene) == pytest.approx(0.5)
+
+
+def test_both_models_embeddings_line_up_with_the_targets(probe, rng) -> None:
+    from scalenet_sim.models import CSLSTM, ScaleNet
+    from tests.test_models import _tensors, highway_scene
+
+    scene = _tensors([highway_scene(rng, 6), highway_scene(rng, 4)])
+    full = scene.target & scene.valid.all(1)
+    for model in (ScaleNet().eval(), CSLSTM().eval()):
+        with torch.no_grad():
+            out = probe.embeddings(model, scene, full)
+        m = int(full.sum())
+        assert all(len(v) == m for v in out.values())
+        expected = {"own", "H1", "H2", "H3"} if isinstance(model, ScaleNet) else {"own", "social"}
+        assert set(out) == expected
+        b, v = torch.nonzero(full, as_tuple=True)
+        torch.testing.assert_close(out["own"][0, :2], scene.nodes[b[0], -1, v[0], :2] * 0.1)
 
 
 def test_checkpoint_arguments_are_name_equals_directory(probe) -> None:

@@ -157,8 +157,15 @@ class CSLSTM(TrajectoryModel):
         grid.index_add_(0, flat, encodings[histories.batch[target], neighbour])
         return grid.reshape(len(histories), lon, lat, channels).permute(0, 3, 1, 2)
 
-    def predict_raw(self, scene: SceneTensors, histories: Histories) -> torch.Tensor:
-        """Encode every vehicle, pool the neighbours of each target, decode its future."""
+    def social_context(
+        self, scene: SceneTensors, histories: Histories
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Each target's own encoding ``[M, C]`` and pooled social context ``[M, social_size]``.
+
+        Every vehicle of the graph is encoded, the neighbours of each target are summed into its
+        grid (:meth:`social_tensor`), convolved and pooled: what the decoder reads besides the
+        target's own dynamics (and what ``benchmarks/egcn_probe.py`` probes).
+        """
         in_graph = scene.valid[:, -1]
         everyone = gather_histories(scene, in_graph)
         encoded = self._encode(everyone)
@@ -167,7 +174,12 @@ class CSLSTM(TrajectoryModel):
         own = encodings[histories.batch, histories.vehicle]
         social = self.social_tensor(scene, histories, encodings)
         social = self.pool(self.act(self.conv2(self.act(self.conv1(social)))))
-        context = torch.cat((self.act(self.dyn(own)), social.flatten(1)), dim=-1)
+        return own, social.flatten(1)
+
+    def predict_raw(self, scene: SceneTensors, histories: Histories) -> torch.Tensor:
+        """Encode every vehicle, pool the neighbours of each target, decode its future."""
+        own, social = self.social_context(scene, histories)
+        context = torch.cat((self.act(self.dyn(own)), social), dim=-1)
         steps = self.config.future_steps
         return self.out(run_decoder(self.decoder, context, steps))
 
