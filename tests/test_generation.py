@@ -98,19 +98,44 @@ def test_warm_up_drives_the_traffic_unrecorded_before_the_first_frame() -> None:
     # the same rollout with and without a warm-up: highway-v0 spawns nobody after the reset, so
     # the warmed-up rollout is the plain one's frames from the end of the warm-up on, exactly
     long = dict(SMALL, duration=10.0)
-    for congested in (0.0, 1.0):
-        plain = rollout_highway(GenerationConfig(congested_fraction=congested, **long), 2)
-        warm = rollout_highway(
-            GenerationConfig(congested_fraction=congested, warmup_s=2.0, **long), 2
-        )
-        assert warm.source["traffic"] == plain.source["traffic"]
-        assert "warmup" not in plain.source
-        assert warm.source["warmup"]["frames"] == 20  # 2 s at 10 Hz
-        np.testing.assert_allclose(warm.time, 2.0 + np.arange(21) * 0.5)
-        np.testing.assert_array_equal(warm.states[:17], plain.states[4:])
-        np.testing.assert_array_equal(warm.valid[:17], plain.valid[4:])
-        np.testing.assert_array_equal(warm.crashed[:17], plain.crashed[4:])
-        assert warm.source["warmup"]["crashed_vehicles"] == int(plain.crashed[4].sum())
+    plain = rollout_highway(GenerationConfig(**long), 2)
+    warm = rollout_highway(GenerationConfig(warmup_s=2.0, **long), 2)
+    assert warm.source["traffic"] == plain.source["traffic"]
+    assert "warmup" not in plain.source
+    assert warm.source["warmup"] == {"frames": 20, "removed_crashed_vehicles": 0}  # 2 s, 10 Hz
+    assert not plain.crashed[4].any()  # nobody crashed in it (wrecks would leave the road)
+    np.testing.assert_allclose(warm.time, 2.0 + np.arange(21) * 0.5)
+    np.testing.assert_array_equal(warm.states[:17], plain.states[4:])
+    np.testing.assert_array_equal(warm.valid[:17], plain.valid[4:])
+    np.testing.assert_array_equal(warm.crashed[:17], plain.crashed[4:])
+    # congested: the spawn transient crashes cars in the first 2 s; they leave with it, and the
+    # others start where the plain rollout had them then
+    plain = rollout_highway(GenerationConfig(congested_fraction=1.0, **long), 2)
+    warm = rollout_highway(GenerationConfig(congested_fraction=1.0, warmup_s=2.0, **long), 2)
+    wrecks = plain.crashed[4]
+    assert wrecks.any() and warm.source["warmup"]["removed_crashed_vehicles"] == wrecks.sum()
+    np.testing.assert_array_equal(warm.states[0], plain.states[4][~wrecks])
+    assert not warm.crashed[0].any()
+
+
+def test_vehicles_crashed_in_the_warm_up_leave_the_road(monkeypatch) -> None:
+    import envs.highway
+
+    plain = rollout_highway(GenerationConfig(**SMALL), 2)
+    simulate = envs.highway.simulate_frames
+    wrecked = []
+
+    def crash_one(base, frames):  # the warm-up, then a crash of the second vehicle
+        simulate(base, frames)
+        if frames:
+            base.road.vehicles[1].crashed = True
+            wrecked.append(base.road.vehicles[1])
+
+    monkeypatch.setattr(envs.highway, "simulate_frames", crash_one)
+    warm = rollout_highway(GenerationConfig(warmup_s=1.0, **SMALL), 2)
+    assert len(wrecked) == 1 and warm.source["warmup"]["removed_crashed_vehicles"] == 1
+    assert warm.n_vehicles == plain.n_vehicles - 1  # every other vehicle is recorded
+    assert not warm.crashed[0].any()
 
 
 def test_warm_up_is_checked_and_old_manifests_resume_without_it(tmp_path) -> None:

@@ -80,9 +80,10 @@ class GenerationConfig:
     """[s] simulated after the reset (every vehicle driving, congested target speeds already
     set) before the first recorded frame, rounded to whole simulation frames: the spawn
     transient (vehicles placed at 20–30 m/s and told to drive slower, gaps that no driver chose)
-    stays out of the data. Vehicles that crash during it stay on the road, crashed, as in the
-    envs' warm-up; each rollout's ``source`` says how many did. 0 (the default, which every
-    dataset generated before this field existed used) records from the reset on."""
+    stays out of the data. Vehicles that crash during it are then taken off the road (wrecks
+    of the transient would stop dead for the whole rollout and mark every window around them
+    as a crash window); each rollout's ``source`` says how many were. 0 (the default, which
+    every dataset generated before this field existed used) records from the reset on."""
 
     #: Fields added after datasets were generated → the value manifests without them meant, so
     #: such a dataset can still be resumed with the config that made it.
@@ -212,7 +213,9 @@ def rollout_highway(config: GenerationConfig, index: int) -> Rollout:
             vehicle.speed = min(vehicle.speed, target)
     warmup_frames = round(config.warmup_s * config.simulation_frequency)
     simulate_frames(base, warmup_frames)
-    warmup_crashed = sum(bool(vehicle.crashed) for vehicle in road.vehicles)
+    # Wrecks of the spawn transient are not settled traffic: they leave the road with it.
+    wrecks = [vehicle for vehicle in road.vehicles if vehicle.crashed] if warmup_frames else []
+    road.vehicles[:] = [vehicle for vehicle in road.vehicles if vehicle not in wrecks]
     ids = VehicleIds()  # column of each vehicle: 0, 1, … in order of first sight
     rows: list[dict[int, tuple[np.ndarray, int, bool]]] = []
     clock: list[float] = []
@@ -239,7 +242,7 @@ def rollout_highway(config: GenerationConfig, index: int) -> Rollout:
             crashed[f, n] = bool(crash)
     source = {"env_id": config.env_id, "env_config": env_config, "traffic": traffic}
     if warmup_frames:  # rollouts without a warm-up keep the source they always had
-        source["warmup"] = {"frames": warmup_frames, "crashed_vehicles": warmup_crashed}
+        source["warmup"] = {"frames": warmup_frames, "removed_crashed_vehicles": len(wrecks)}
     return Rollout(states, valid, lane, crashed, np.asarray(clock), seed=seed, source=source)
 
 
