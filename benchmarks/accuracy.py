@@ -24,7 +24,7 @@ from pathlib import Path
 
 import torch
 
-from scalenet_sim.accuracy import accuracy_report, plot_accuracy
+from scalenet_sim.accuracy import accuracy_report, dense_rmse, plot_accuracy
 from scalenet_sim.checkpoint import load_checkpoint, save_checkpoint
 from scalenet_sim.predictors import SHIPPED_CHECKPOINTS, NeuralPredictor
 from scalenet_sim.training import WARM_START_FILE
@@ -127,7 +127,7 @@ def main() -> None:
         cv4 = report["results"]["cv"]["rmse"]["4s"]
         for name, values in report["results"].items():
             r = values["rmse"]
-            dense = _dense_rmse(values)
+            dense = dense_rmse(values)
             print(
                 f"| {name} | {r['1s']:.3f} | {r['2s']:.3f} | {r['3s']:.3f} | {r['4s']:.3f} | "
                 f"{r['4s'] / cv4:.2f}× | {dense:.3f} |"
@@ -193,16 +193,6 @@ def _without_interaction(predictor: NeuralPredictor) -> NeuralPredictor:
     ablated = _Ablated(predictor.model, predictor.info)
     ablated.name = "scalenet-without-interaction"
     return ablated
-
-
-def _dense_rmse(values: dict) -> float:
-    """RMSE at 4 s over the scenes with 8 or more vehicles."""
-    total = count = 0.0
-    for n, entry in values["by_n_vehicles"].items():
-        if int(n) >= 8 and entry["vehicles"]:
-            total += entry["4s"] ** 2 * entry["vehicles"]
-            count += entry["vehicles"]
-    return (total / count) ** 0.5 if count else float("nan")
 
 
 if __name__ == "__main__":

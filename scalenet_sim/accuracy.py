@@ -19,7 +19,7 @@ import torch
 from scalenet_sim.predictors import Predictor, load_predictor
 from scalenet_sim.training import WindowDataset, evaluate
 
-__all__ = ["accuracy_report", "plot_accuracy"]
+__all__ = ["DENSE", "accuracy_report", "dense_rmse", "plot_accuracy"]
 
 
 def accuracy_report(
@@ -59,6 +59,24 @@ def accuracy_report(
                 h: 1.0 - values["rmse"][h] / results[baseline]["rmse"][h] for h in values["rmse"]
             }
     return report
+
+
+#: Vehicles in a scene from which it counts as dense (the accuracy targets' "≥ 8 vehicles").
+DENSE = 8
+
+
+def dense_rmse(values: dict[str, Any], min_vehicles: int = DENSE, horizon: str = "4s") -> float:
+    """RMSE at ``horizon`` over the scenes with ``min_vehicles`` or more, from a report entry.
+
+    ``values`` is one predictor's entry of :func:`accuracy_report` (or its JSON): the squared
+    RMSE of every scene size, weighted by its vehicles. NaN where no such scene was scored.
+    """
+    total = count = 0.0
+    for n, entry in values["by_n_vehicles"].items():
+        if int(n) >= min_vehicles and entry["vehicles"]:
+            total += entry[horizon] ** 2 * entry["vehicles"]
+            count += entry["vehicles"]
+    return (total / count) ** 0.5 if count else float("nan")
 
 
 def plot_accuracy(report: dict[str, Any], path: str | os.PathLike[str]) -> None:

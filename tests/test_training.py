@@ -468,3 +468,22 @@ def test_evaluate_weighs_windows_as_the_loss(populations_dir) -> None:
     assert only["rmse_all_weighted"] != pytest.approx(plain["rmse_all"], rel=1e-3)
     with pytest.raises(ValueError, match="2 weights for"):
         evaluate(model, windows, indices, weights=[1.0, 1.0])
+
+
+def test_dense_rmse_weighs_each_dense_scene_size_by_its_vehicles() -> None:
+    import math
+
+    from scalenet_sim.accuracy import dense_rmse
+
+    values = {
+        "by_n_vehicles": {
+            "5": {"4s": 9.0, "1s": 9.0, "vehicles": 100},  # not dense: left out
+            "8": {"4s": 1.0, "1s": 0.5, "vehicles": 30},
+            "12": {"4s": 3.0, "1s": 1.0, "vehicles": 10},
+            "20": {"4s": 7.0, "1s": 2.0, "vehicles": 0},  # no vehicles scored there
+        }
+    }
+    assert dense_rmse(values) == pytest.approx(math.sqrt((30 * 1.0 + 10 * 9.0) / 40))
+    assert dense_rmse(values, horizon="1s") == pytest.approx(math.sqrt((30 * 0.25 + 10) / 40))
+    assert dense_rmse(values, min_vehicles=10) == pytest.approx(3.0)
+    assert math.isnan(dense_rmse(values, min_vehicles=30))

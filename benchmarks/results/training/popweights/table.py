@@ -8,6 +8,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from scalenet_sim.accuracy import dense_rmse
+
 HERE = Path(__file__).resolve().parent
 SETS = ("test", "heterogeneous", "aggressive", "default")
 NAMES = {
@@ -18,16 +20,6 @@ NAMES = {
     "runs/popw/weighted/{m}/best": "{M}, fine-tuned, population-weighted",
 }
 MODELS = {"vlstm": "V-LSTM", "scalenet": "SCALE-Net"}
-
-
-def dense(values: dict) -> float:
-    """RMSE at 4 s over scenes with 8 or more vehicles (as benchmarks/accuracy.py)."""
-    total = count = 0.0
-    for n, entry in values["by_n_vehicles"].items():
-        if int(n) >= 8 and entry["vehicles"]:
-            total += entry["4s"] ** 2 * entry["vehicles"]
-            count += entry["vehicles"]
-    return (total / count) ** 0.5 if count else float("nan")
 
 
 def label(key: str) -> str:
@@ -51,7 +43,7 @@ def main() -> None:
         for s in SETS:
             r = reports[s]["results"][key]["rmse"]
             cells.append(f"{r['4s']:.3f} ({r['1s']:.3f})")
-        agg = dense(reports["aggressive"]["results"][key])
+        agg = dense_rmse(reports["aggressive"]["results"][key])
         print(f"| {label(key)} | " + " | ".join(cells) + f" | {agg:.3f} |")
     print()
     for s in SETS:

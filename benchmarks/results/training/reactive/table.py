@@ -8,19 +8,11 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from scalenet_sim.accuracy import dense_rmse
+
 HERE = Path(__file__).resolve().parent
 SETS = {"test": "data/reactive test split", "heldout": "data/heldout-reactive"}
 MODELS = {"vlstm": "V-LSTM", "cslstm": "CS-LSTM", "scalenet": "SCALE-Net"}
-
-
-def dense(values: dict) -> float:
-    """RMSE at 4 s over scenes with 8 or more vehicles (as benchmarks/accuracy.py)."""
-    total = count = 0.0
-    for n, entry in values["by_n_vehicles"].items():
-        if int(n) >= 8 and entry["vehicles"]:
-            total += entry["4s"] ** 2 * entry["vehicles"]
-            count += entry["vehicles"]
-    return (total / count) ** 0.5 if count else float("nan")
 
 
 SHIPPED, EIGHT, LONG = "scalenet_sim/checkpoints", "runs/reactive", "runs/reactive-long"
@@ -78,8 +70,8 @@ def main() -> None:
             r = results[key]["rmse"]
             cells.append(" / ".join(f"{r[h]:.3f}" for h in ("1s", "2s", "3s", "4s")))
             twin = describe(key)[1]
-            value = dense(results[key])
-            ratio = value / dense(results[twin]) if twin in results else float("nan")
+            value = dense_rmse(results[key])
+            ratio = value / dense_rmse(results[twin]) if twin in results else float("nan")
             dense_cells.append(f"{value:.3f}" + (f" ({ratio:.3f}×)" if ratio == ratio else ""))
         print(f"| {describe(key)[0]} | " + " | ".join(cells + dense_cells) + " |")
     print()
