@@ -9,12 +9,15 @@ trained model passes on about a target holds:
    (as ``interaction_headroom.py``) that has a leader (resp. a follower) in its own lane — the
    nearest vehicle ahead (behind) whose lateral offset is under half a lane at the last history
    step (``interaction_headroom.neighbour_features``).
-2. Quantities, at the last history step, in the scene's ego frame: the leader's gap Δx and
-   closing speed Δvx (leader − target), the follower's the same.
-3. Inputs, at the last history step: ``own`` — the target's node features X_i (eq. 1, scaled as
-   SCALE-Net's first layer reads them), the same for every model; ``own+H<l>`` — plus its row of
-   SCALE-Net's EGCN layer l (before the batch norm), l = 1…L; ``own+social`` — plus CS-LSTM's
-   pooled social context (its neighbours' encodings placed on the grid, convolved, pooled).
+2. Quantities, at the last history step, in the scene's ego frame: the leader's gap Δx, its
+   closing speed Δvx (leader − target) and that closing speed's change over the last second
+   (a leader's braking, which a driver with a reaction time answers late); the follower's the
+   same.
+3. Inputs, at the history steps ``--steps`` (default the last): ``own`` — the target's node
+   features X_i (eq. 1, scaled as SCALE-Net's first layer reads them), the same for every
+   model; ``own+H<l>`` — plus its row of SCALE-Net's EGCN layer l (before the batch norm),
+   l = 1…L; ``own+social`` — plus CS-LSTM's pooled social context (its neighbours' encodings,
+   built from their whole histories, placed on the grid, convolved, pooled).
 4. A small MLP (2 × 128 ReLU, Adam 1e-3, early stopping) per (input, quantity), fitted on 60 % of
    the windows, stopped on 20 %, scored on the other 20 % (split by window, so targets of one
    scene stay on one side): R² = 1 − MSE / Var on the scored part.
@@ -52,14 +55,24 @@ from scalenet_sim.models.cslstm import CSLSTM
 from scalenet_sim.models.scalenet import ScaleNet
 from scalenet_sim.training import WindowDataset, collate
 
-QUANTITIES = ("leader_dx", "leader_dvx", "follower_dx", "follower_dvx")
+QUANTITIES = (
+    "leader_dx",
+    "leader_dvx",
+    "leader_dvx_change",
+    "follower_dx",
+    "follower_dvx",
+    "follower_dvx_change",
+)
 
 
 def neighbour_targets(features: torch.Tensor) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
     """``QUANTITIES`` from ``neighbour_features`` rows: name → (present ``[M]``, value ``[M]``).
 
     Slot 0 is the own lane ahead, slot 1 behind; each slot is a presence flag, then Δ(x, y, vx,
-    vy) at the last history step first.
+    vy) at each of ``PROBE_STEPS`` (7, 5, 3: the last history step first, then 1 s and 2 s
+    before), zero where the neighbour was not seen. ``*_dvx_change`` is the closing speed's
+    change over the last second (a leader braking shows there first), for neighbours seen 1 s
+    before.
     """
     per_slot = features.shape[1] // 6
     out = {}
@@ -68,34 +81,48 @@ def neighbour_targets(features: torch.Tensor) -> dict[str, tuple[torch.Tensor, t
         present = features[:, base] > 0
         out[f"{who}_dx"] = (present, features[:, base + 1])
         out[f"{who}_dvx"] = (present, features[:, base + 3])
+        earlier = features[:, base + 5 : base + 9]  # Δ(x, y, vx, vy) 1 s before
+        seen = present & (earlier != 0).any(1)
+        out[f"{who}_dvx_change"] = (seen, features[:, base + 3] - earlier[:, 2])
     return out
 
 
 def embeddings(
-    model: ScaleNet | CSLSTM, scene: SceneTensors, full: torch.Tensor
+    model: ScaleNet | CSLSTM,
+    scene: SceneTensors,
+    full: torch.Tensor,
+    steps: tuple[int, ...] = (-1,),
 ) -> dict[str, torch.Tensor]:
-    """What a model passes on about each target of ``full`` (``[B, N]``), at the last step.
+    """What a model passes on about each target of ``full`` (``[B, N]``), at history ``steps``.
 
     ``own``: its node features X_i (eq. 1, scaled as SCALE-Net's first layer reads them), the
     same for every model; SCALE-Net: ``H1`` … ``HL``, its row of each EGCN layer's output
-    (before the batch norm); CS-LSTM: ``social``, its pooled social context (the decoder's
-    input besides the target's own dynamics).
+    (before the batch norm); both side by side for each of ``steps`` (history step indices,
+    -1 the last). CS-LSTM: ``social``, its pooled social context (the decoder's input besides
+    the target's own dynamics), which its neighbour encodings already built from their whole
+    histories.
     """
     scene_b, vehicle = torch.nonzero(full, as_tuple=True)
     b, t, n, _ = scene.nodes.shape
-    own = scale_states(scene.nodes[:, -1], model.config)[scene_b, vehicle]
+    nodes = scale_states(scene.nodes, model.config)
+    own = torch.cat([nodes[:, s][scene_b, vehicle] for s in steps], 1)
     if isinstance(model, CSLSTM):
         return {"own": own, "social": model.social_context(scene, gather_histories(scene, full))[1]}
     layers = model.egcn_layers(scene)[1:]
     out = {"own": own}
     for k, h in enumerate(layers, 1):
-        out[f"H{k}"] = h.reshape(b, t, n, -1)[:, -1][scene_b, vehicle]
+        h = h.reshape(b, t, n, -1)
+        out[f"H{k}"] = torch.cat([h[:, s][scene_b, vehicle] for s in steps], 1)
     return out
 
 
 @torch.no_grad()
 def collect(
-    dataset: WindowDataset, indices: np.ndarray, model: ScaleNet | CSLSTM, batch_size: int = 100
+    dataset: WindowDataset,
+    indices: np.ndarray,
+    model: ScaleNet | CSLSTM,
+    steps: tuple[int, ...] = (-1,),
+    batch_size: int = 100,
 ) -> dict[str, np.ndarray]:
     """Per target: its window, scene, :func:`embeddings` and the neighbour quantities."""
     rows: dict[str, list] = {"window": [], "scene": []}
@@ -105,7 +132,7 @@ def collect(
         scene = batch.scene
         full = scene.target & scene.valid.all(1) & batch.future_valid.all(-1)
         scene_b, vehicle = torch.nonzero(full, as_tuple=True)
-        for name, value in embeddings(model, scene, full).items():
+        for name, value in embeddings(model, scene, full, steps).items():
             rows.setdefault(f"x_{name}", []).append(value)
         near = neighbour_targets(
             neighbour_features(scene.states_last, scene.valid, scene_b, vehicle)
@@ -202,6 +229,19 @@ def probe(data: dict[str, np.ndarray], seed: int, epochs: int) -> dict:
     return result
 
 
+def history_steps(text: str) -> tuple[int, ...]:
+    """``--steps``: comma-separated history step indices in -8…-1 (or 0…7), distinct."""
+    try:
+        steps = tuple(int(part) for part in text.split(","))
+    except ValueError:
+        steps = ()
+    if not steps or len(set(steps)) != len(steps) or not all(-8 <= s <= 7 for s in steps):
+        raise argparse.ArgumentTypeError(
+            f"expected distinct history steps in -8..7 separated by commas (-1,-3), got {text!r}"
+        )
+    return steps
+
+
 def named_checkpoint(text: str) -> tuple[str, Path]:
     """``NAME=DIR`` of ``--checkpoint``."""
     name, sep, path = text.partition("=")
@@ -225,6 +265,13 @@ def main() -> None:
     parser.add_argument("--windows", type=int, default=3000, help="windows sampled")
     parser.add_argument("--epochs", type=int, default=150, help="MLP epochs at most")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--steps",
+        type=history_steps,
+        default=(-1,),
+        help="history steps the own features and SCALE-Net's layers are read at, e.g. -1,-3 "
+        "(the last and 1 s before); default -1",
+    )
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
     names = [name for name, _ in args.checkpoint]
@@ -247,12 +294,13 @@ def main() -> None:
     report = {
         "machine": f"{cpu_model()}, {os.cpu_count()} cpus, 1 torch thread",
         "args": {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()},
+        "quantities": list(QUANTITIES),
         "windows": len(indices),
         "checkpoints": {},
     }
     report["args"]["checkpoint"] = {name: str(path) for name, path in args.checkpoint}
     for name, model in models.items():
-        data = collect(dataset, indices, model)
+        data = collect(dataset, indices, model, args.steps)
         result = probe(data, args.seed, args.epochs)
         result["model"] = model.model_type
         if isinstance(model, ScaleNet):

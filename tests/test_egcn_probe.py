@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import importlib.util
 import sys
 from pathlib import Path
@@ -91,3 +92,21 @@ def test_checkpoint_arguments_are_name_equals_directory(probe) -> None:
     for bad in ("runs/x/best", "=runs/x", "paper="):
         with pytest.raises(argparse.ArgumentTypeError, match="expected NAME=DIR"):
             probe.named_checkpoint(bad)
+
+
+def test_closing_speed_change_and_history_steps(probe) -> None:
+    t = 8
+    states = torch.zeros(1, t, 3, 5, dtype=torch.float64)
+    states[0, :, 0, 0] = -30.0  # the ego
+    states[0, :, 2, 0] = 20.0  # the target's leader, braking: 25 m/s until step 5, then 22
+    states[0, :, 1, 2] = 24.0
+    states[0, :, 2, 2] = torch.tensor([25.0] * 6 + [22.0] * 2)
+    valid = torch.ones(1, t, 3, dtype=torch.bool)
+    features = probe.neighbour_features(states, valid, torch.tensor([0]), torch.tensor([1]))
+    near = probe.neighbour_targets(features)
+    present, change = near["leader_dvx_change"]
+    assert present.tolist() == [True] and change[0] == pytest.approx(-3.0)  # (22-24) - (25-24)
+    assert probe.history_steps("-1,-3") == (-1, -3)
+    for bad in ("", "-1,-1", "9", "last"):
+        with pytest.raises(argparse.ArgumentTypeError, match="distinct history steps"):
+            probe.history_steps(bad)
