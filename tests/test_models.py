@@ -218,6 +218,7 @@ def test_config_validation_names_the_field() -> None:
         ScaleNetConfig(encoder_hidden=64, decoder_hidden=32, mlp_hidden=()),
         ScaleNetConfig(edge_features="proximity", proximity_scales=(10.0, 2.0, 3.0, 0.5)),
         ScaleNetConfig(edge_features="signed"),
+        ScaleNetConfig(node_velocity_change=True),
     ],
 )
 def test_open_choices_of_the_paper_are_configurable(config, rng) -> None:
@@ -487,3 +488,36 @@ def test_signed_edges_tell_a_leader_from_a_follower_where_the_papers_cannot() ->
     signed_model = ScaleNet(ScaleNetConfig(edge_features="signed")).eval()
     signed_model.load_state_dict(model.state_dict())
     assert not torch.allclose(signed_model.interaction(ahead), model.interaction(ahead))
+
+
+def test_node_velocity_change_feeds_each_vehicles_last_second_to_the_first_layer(rng) -> None:
+    from scalenet_sim.models.scalenet import velocity_change
+
+    states, valid = highway_scene(rng, 5)
+    states = states.copy()
+    states[:, 2, 2] -= 0.8 * np.arange(len(states))  # vehicle 2 brakes at 1.6 m/s²
+    scene = _tensors([(states, valid), highway_scene(rng, 3)])
+    assert scene.nodes[0, :, 2, 2].diff().abs().min() > 0.5
+    valid = scene.valid.clone()
+    valid[0, 4, 1] = False  # vehicle 1 of scene 0 unseen at step 4
+    change = velocity_change(scene.nodes, valid)
+    assert change.shape == (*scene.nodes.shape[:3], 2)
+    for b, t, i in ((0, 7, 2), (1, 3, 1), (0, 5, 0)):
+        expected = scene.nodes[b, t, i, 2:4] - scene.nodes[b, t - 2, i, 2:4]
+        torch.testing.assert_close(change[b, t, i], expected * valid[b, t, i] * valid[b, t - 2, i])
+    assert not change[:, :2].any()  # nothing to compare with in the first second
+    assert not change[0, 6, 1].any() and not change[0, 4, 1].any()  # unseen at step 4
+    model = ScaleNet(ScaleNetConfig(node_velocity_change=True)).eval()
+    first = model.egcn_layers(scene)[0]
+    assert first.shape[-1] == 7
+    b, t, n, _ = scene.nodes.shape
+    torch.testing.assert_close(
+        first.reshape(b, t, n, 7)[..., 5:], velocity_change(scene.nodes, scene.valid) * 0.1
+    )
+    # the feature reaches the prediction: the same weights without it predict otherwise
+    plain = ScaleNet(ScaleNetConfig(node_velocity_change=True)).eval()
+    plain.load_state_dict(model.state_dict())
+    with torch.no_grad():
+        assert plain.egcn[0].w_gcn.shape == (7, 32)
+        plain.egcn[0].w_gcn[5:] = 0.0  # the two new rows of W_gcn read the velocity change
+        assert not torch.allclose(plain(scene), model(scene))

@@ -94,10 +94,19 @@ class ScaleNetConfig(VLSTMConfig):
     """Relative floor of eq. 7's denominator (see ``normalize_attention`` in the egcn module)."""
     batch_norm: bool = True
     """Batch normalisation (over the valid vehicles) after the last EGCN layer, as in the paper."""
+    node_velocity_change: bool = False
+    """Not in the paper: give the first EGCN layer each vehicle's velocity change over the last
+    second too (Δvx, Δvy between history step t and t − 2, scaled as velocities; 0 where either
+    step is unobserved), so what a neighbour did lately (a leader braking) can reach a target
+    through the graph, not only through its own encoder. H^0 then has 7 features."""
 
     #: Fields added after checkpoints were shipped → the value configs without them meant.
     ADDED_FIELDS = MappingProxyType(
-        {"edge_features": "difference", "proximity_scales": (20.0, 4.0, 5.0, 1.0)}
+        {
+            "edge_features": "difference",
+            "proximity_scales": (20.0, 4.0, 5.0, 1.0),
+            "node_velocity_change": False,
+        }
     )
 
     def __post_init__(self) -> None:
@@ -142,6 +151,18 @@ def proximity_edges(edges: torch.Tensor, scales: Sequence[float]) -> torch.Tenso
     index = torch.arange(n, device=edges.device)
     near[..., index, index, :] = torch.where(diagonal > 0, diagonal, 1.0)
     return near
+
+
+def velocity_change(nodes: torch.Tensor, valid: torch.Tensor, steps: int = 2) -> torch.Tensor:
+    """Each vehicle's velocity change over ``steps`` history steps, ``[B, T, N, 2]``.
+
+    (vx, vy) at step t minus at step t − ``steps``, from node features ``[B, T, N, ≥ 4]``; 0
+    where either step is not observed, and for the first ``steps`` steps.
+    """
+    out = torch.zeros(*nodes.shape[:-1], 2, dtype=nodes.dtype, device=nodes.device)
+    both = (valid[:, steps:] & valid[:, :-steps])[..., None]
+    out[:, steps:] = torch.where(both, nodes[:, steps:, :, 2:4] - nodes[:, :-steps, :, 2:4], 0.0)
+    return out
 
 
 def signed_rows(rows: torch.Tensor, nodes: torch.Tensor) -> torch.Tensor:
@@ -266,7 +287,7 @@ class ScaleNet(_Seq2Seq):
     def __init__(self, config: ScaleNetConfig | None = None) -> None:
         config = config or ScaleNetConfig()
         super().__init__(config, extra_features=config.gcn_features[-1])
-        sizes = (5, *config.gcn_features)
+        sizes = (7 if config.node_velocity_change else 5, *config.gcn_features)
         self.egcn = nn.ModuleList(
             EGCN(a, b, f, guard=config.attention_guard)
             for a, b, f in zip(sizes[:-1], sizes[1:], config.attention_filters, strict=True)
@@ -317,7 +338,10 @@ class ScaleNet(_Seq2Seq):
         rows = _receiver_rows(edges, valid, self.config.edge_normalization)
         if self.config.edge_features == "signed":
             rows = signed_rows(rows, scene.nodes.reshape(b * t, n, 5))
-        hidden = [scale_states(scene.nodes.reshape(b * t, n, 5), self.config)]
+        first = scale_states(scene.nodes, self.config)
+        if self.config.node_velocity_change:
+            first = torch.cat((first, velocity_change(first, scene.valid)), dim=-1)
+        hidden = [first.reshape(b * t, n, -1)]
         # Σ_k Ê[i, j, k] = Σ_k P[j, i, k]: four strided adds beat a reduction over a size-4 axis.
         channel_sum = (rows[..., 0] + rows[..., 1] + rows[..., 2] + rows[..., 3]).transpose(-1, -2)
         for layer in self.egcn:
