@@ -39,6 +39,10 @@ RUNS = {
         "SCALE-Net, fresh EGCN with signed edges, 16 epochs",
         LONG + "/vlstm/best",
     ),
+    EIGHT + "/scalenet-fresh-velocity/best": (
+        "SCALE-Net, fresh EGCN with node velocity change, 16 epochs",
+        LONG + "/vlstm/best",
+    ),
     "runs/reactive-48/{m}/best": (
         "{M}, fine-tuned 8 + 16 + 24 epochs",
         "runs/reactive-48/vlstm/best",
@@ -57,8 +61,26 @@ def describe(key: str) -> tuple[str, str | None]:
     return key, None
 
 
+def load(name: str) -> dict:
+    """``accuracy_<name>.json`` and the predictors of any ``accuracy_<name>_<more>.json``.
+
+    A ``<more>`` report is a later run scored alone on the same seeded windows; a predictor in
+    both must agree.
+    """
+    report = json.loads((HERE / f"accuracy_{name}.json").read_text())
+    for path in sorted(HERE.glob(f"accuracy_{name}_*.json")):
+        more = json.loads(path.read_text())
+        if (more["split"], more["windows"]) != (report["split"], report["windows"]):
+            raise SystemExit(f"{path.name} scored other windows than accuracy_{name}.json")
+        for key, values in more["results"].items():
+            known = report["results"].setdefault(key, values)
+            if known["rmse"] != values["rmse"]:
+                raise SystemExit(f"{key} differs between {path.name} and accuracy_{name}.json")
+    return report
+
+
 def main() -> None:
-    reports = {s: json.loads((HERE / f"accuracy_{s}.json").read_text()) for s in SETS}
+    reports = {s: load(s) for s in SETS}
     head = [f"{t}: 1 / 2 / 3 / 4 s" for t in SETS.values()]
     head += [f"{t}: 4 s, ≥ 8 vehicles (× V-LSTM)" for t in SETS.values()]
     print("| predictor | " + " | ".join(head) + " |")
