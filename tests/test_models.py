@@ -219,6 +219,7 @@ def test_config_validation_names_the_field() -> None:
         ScaleNetConfig(edge_features="proximity", proximity_scales=(10.0, 2.0, 3.0, 0.5)),
         ScaleNetConfig(edge_features="signed"),
         ScaleNetConfig(node_velocity_change=True),
+        ScaleNetConfig(neighbourhood="lanes", gcn_features=(16,), attention_filters=(4,)),
     ],
 )
 def test_open_choices_of_the_paper_are_configurable(config, rng) -> None:
@@ -521,3 +522,66 @@ def test_node_velocity_change_feeds_each_vehicles_last_second_to_the_first_layer
         assert plain.egcn[0].w_gcn.shape == (7, 32)
         plain.egcn[0].w_gcn[5:] = 0.0  # the two new rows of W_gcn read the velocity change
         assert not torch.allclose(plain(scene), model(scene))
+
+
+def _lane_scene(xs, ys, steps=8):
+    """Vehicles at 25 m/s, lateral offsets ``ys``; the first is the ego (a graph of all of them)."""
+    states = np.zeros((steps, len(xs), 5))
+    states[..., 0] = np.arange(steps)[:, None] * 12.5 + np.array(xs, float)
+    states[..., 1] = ys
+    states[..., 2] = 25.0 + np.arange(len(xs)) * 0.5  # distinct speeds: every vx channel nonzero
+    return states, np.ones((steps, len(xs)), bool)
+
+
+def test_lane_neighbours_are_the_nearest_ahead_and_behind_in_own_and_adjacent_lanes() -> None:
+    from scalenet_sim.models.scalenet import lane_neighbour_edges, lane_neighbours
+
+    # 0 the ego (lane 0); lane 1 (y 4): 1 at x 20, 2 at 40, 3 at −10; lane 2: 4 at 30;
+    # lane 0: 5 at 15, 7 at 25; 6 at 60 is outside the 50 m radius
+    xs, ys = [0, 20, 40, -10, 30, 15, 60, 25], [0, 4, 4, 4, 8, 0, 0, 0.3]
+    scene = _tensors([_lane_scene(xs, ys)])
+    nodes, edges, valid = scene.nodes[0, -1], scene.edges[0, -1], scene.valid[0, -1]
+    keep = lane_neighbours(nodes, edges)
+    got = {i: [j for j in range(len(xs)) if keep[i, j]] for i in range(len(xs))}
+    assert got == {
+        0: [],  # the ego: nothing is predicted for it, its row of E is empty
+        1: [2, 3, 4, 5, 7],  # own lane 2 ahead, 3 behind; lane 2 ahead 4; lane 0 7 ahead, 5 behind
+        2: [1, 4, 7],  # nothing ahead anywhere; behind: 1, 4, and 7 (25 m, nearer than 15 m's 5)
+        3: [0, 1, 4],  # everything is ahead: 1 in its lane, 4 one lane left, 0 one lane right
+        4: [1, 2],  # lane 1 behind 1, ahead 2; lane 3 empty
+        5: [0, 1, 3, 7],  # own lane ahead 7, behind 0; lane 1 ahead 1, behind 3
+        6: [],  # outside the radius: not in the graph
+        7: [1, 2, 5],  # own lane behind 5 (nothing ahead in range); lane 1 ahead 2, behind 1
+    }
+    out = lane_neighbour_edges(edges, nodes, valid)
+    off = ~torch.eye(len(xs), dtype=torch.bool)
+    torch.testing.assert_close(out[off], (edges * keep[..., None])[off])
+    for i in (1, 2, 3, 4, 5, 7):  # eq. 5 over the kept pairs (1 where a channel's sum is 0: vy)
+        row = out[i, got[i]].sum(dim=0)
+        torch.testing.assert_close(out[i, i], torch.where(row != 0, row, 1.0))
+        assert row[0] > 0 and row[3] == 0
+    assert torch.equal(out[0], edges[0]) and not out[6].any()
+    # a car exactly alongside counts as behind (x_j ≤ x_i): the nearest there, hiding the ego
+    side = _tensors([_lane_scene([0, 20, 20], [0, 0, 4])])
+    keep = lane_neighbours(side.nodes[0, -1], side.edges[0, -1])
+    assert keep[1].tolist() == [True, False, True] and keep[2].tolist() == [False, True, False]
+
+
+def test_lanes_neighbourhood_changes_predictions_only_where_it_drops_pairs() -> None:
+    torch.manual_seed(0)
+    paper = ScaleNet().eval()
+    lanes = ScaleNet(ScaleNetConfig(neighbourhood="lanes")).eval()
+    lanes.load_state_dict(paper.state_dict())
+    # ego, a car ahead one lane left, a car ahead in the ego's lane: every pair is a neighbour
+    small = _tensors([_lane_scene([0, 20, 30], [0, 4, 0])])
+    torch.testing.assert_close(lanes(small), paper(small), rtol=0, atol=0)
+    # add a car two lanes away from the ego's lane: the ego-lane car no longer sees it
+    wide = _tensors([_lane_scene([0, 20, 30, 10], [0, 4, 0, 8])])
+    assert not torch.allclose(lanes(wide)[0, 2], paper(wide)[0, 2])
+    cfg = ScaleNetConfig(neighbourhood="lanes")
+    assert ScaleNetConfig.from_dict(cfg.to_dict()) == cfg
+    older = ScaleNetConfig().to_dict()
+    del older["neighbourhood"]  # checkpoints written before the option: the paper's graph
+    assert ScaleNetConfig.from_dict(older, complete=True).neighbourhood == "all"
+    with pytest.raises(ValueError, match=r"ScaleNetConfig.neighbourhood must be one of"):
+        ScaleNetConfig(neighbourhood="lane")  # type: ignore[arg-type]

@@ -31,10 +31,24 @@ from scalenet_sim.models.common import (
 )
 from scalenet_sim.models.egcn import EGCN, attention_from_rows
 
-__all__ = ["VLSTM", "ScaleNet", "ScaleNetConfig", "VLSTMConfig", "proximity_edges"]
+__all__ = [
+    "LANE_WIDTH",
+    "VLSTM",
+    "ScaleNet",
+    "ScaleNetConfig",
+    "VLSTMConfig",
+    "lane_neighbour_edges",
+    "lane_neighbours",
+    "proximity_edges",
+]
 
 DecoderInput = Literal["encoding", "none"]
 EdgeFeatures = Literal["difference", "proximity", "signed"]
+Neighbourhood = Literal["all", "lanes"]
+
+LANE_WIDTH = 4.0
+"""[m] highway-env's lane width (``StraightLane.DEFAULT_WIDTH``): the lateral offset the
+``"lanes"`` neighbourhood rounds to a lane."""
 
 
 @dataclass(frozen=True)
@@ -99,6 +113,14 @@ class ScaleNetConfig(VLSTMConfig):
     second too (Δvx, Δvy between history step t and t − 2, scaled as velocities; 0 where either
     step is unobserved), so what a neighbour did lately (a leader braking) can reach a target
     through the graph, not only through its own encoder. H^0 then has 7 features."""
+    neighbourhood: Neighbourhood = "all"
+    """Which pairs the graph connects. ``"all"`` — the paper's: every pair within the sensing
+    radius. ``"lanes"`` (not in the paper) — each vehicle's lane neighbours only, the vehicles an
+    IDM/MOBIL driver reacts to: the nearest ahead and the nearest behind in its own lane and in
+    each adjacent lane (lateral offset rounded to lanes of ``LANE_WIDTH``), at most six; the
+    pairs are chosen afresh at every history step, the diagonal follows eq. 5 over the pairs
+    kept. A leader's state then reaches its follower through a handful of pairs instead of
+    being averaged with every vehicle within the radius."""
 
     #: Fields added after checkpoints were shipped → the value configs without them meant.
     ADDED_FIELDS = MappingProxyType(
@@ -106,6 +128,7 @@ class ScaleNetConfig(VLSTMConfig):
             "edge_features": "difference",
             "proximity_scales": (20.0, 4.0, 5.0, 1.0),
             "node_velocity_change": False,
+            "neighbourhood": "all",
         }
     )
 
@@ -124,6 +147,7 @@ class ScaleNetConfig(VLSTMConfig):
         require_field(self, "attention_guard", 0 <= self.attention_guard <= 1, "a number in [0, 1]")
         self._check_choice("edge_normalization")
         self._check_choice("edge_features")
+        self._check_choice("neighbourhood")
         require_field(
             self,
             "proximity_scales",
@@ -151,6 +175,60 @@ def proximity_edges(edges: torch.Tensor, scales: Sequence[float]) -> torch.Tenso
     index = torch.arange(n, device=edges.device)
     near[..., index, index, :] = torch.where(diagonal > 0, diagonal, 1.0)
     return near
+
+
+def lane_neighbours(
+    nodes: torch.Tensor, edges: torch.Tensor, lane_width: float = LANE_WIDTH
+) -> torch.Tensor:
+    """``keep[..., i, j]``: whether j is one of receiver i's lane neighbours, ``[..., N, N]`` bool.
+
+    Among the pairs E connects (off the diagonal, nonzero in some channel: both vehicles valid,
+    the receiver not the ego), j is kept if it is the nearest vehicle ahead (``x_j > x_i``) or
+    the nearest behind (``x_j ≤ x_i``) of i — nearest in ``|x_j − x_i|`` — among those whose
+    lateral offset ``y_j − y_i`` rounds to the same lane, one lane left or one lane right.
+
+    Args:
+        nodes: ``[..., N, ≥ 2]`` node features X (eq. 1; x, y first, metres).
+        edges: ``[..., N, N, 4]`` E (eqs. 2–5).
+        lane_width: metres per lane.
+    """
+    x, y = nodes[..., 0], nodes[..., 1]
+    dx = x[..., None, :] - x[..., :, None]  # [..., i, j] = x_j − x_i
+    lane = torch.round((y[..., None, :] - y[..., :, None]) / lane_width)
+    n = nodes.shape[-2]
+    eye = torch.eye(n, dtype=torch.bool, device=nodes.device)
+    connected = (edges.abs().sum(dim=-1) > 0) & ~eye
+    distance = dx.abs()
+    keep = torch.zeros_like(connected)
+    for offset in (-1.0, 0.0, 1.0):
+        in_lane = connected & (lane == offset)
+        for side in (in_lane & (dx > 0), in_lane & (dx <= 0)):
+            nearest = torch.where(side, distance, math.inf).argmin(dim=-1, keepdim=True)
+            found = torch.gather(side, -1, nearest)  # False where the lane side is empty
+            keep |= torch.zeros_like(keep).scatter_(-1, nearest, found)
+    return keep
+
+
+def lane_neighbour_edges(
+    edges: torch.Tensor, nodes: torch.Tensor, valid: torch.Tensor, lane_width: float = LANE_WIDTH
+) -> torch.Tensor:
+    """E of the ``"lanes"`` neighbourhood: the pairs of :func:`lane_neighbours` only.
+
+    Off the diagonal, E where j is a lane neighbour of i and 0 elsewhere; the diagonal is eq. 5
+    over what is kept (the row's sum per channel, or 1 where that is 0) for valid vehicles.
+
+    Args:
+        edges: ``[..., N, N, 4]`` E (eqs. 2–5).
+        nodes: ``[..., N, 5]`` X.
+        valid: ``[..., N]`` bool.
+        lane_width: metres per lane.
+    """
+    off = edges * lane_neighbours(nodes, edges, lane_width)[..., None]
+    row_sum = off.sum(dim=-2)  # [..., N, 4]
+    diagonal = torch.where(row_sum != 0, row_sum, 1.0) * valid[..., None]
+    index = torch.arange(edges.shape[-2], device=edges.device)
+    off[..., index, index, :] = diagonal
+    return off
 
 
 def velocity_change(nodes: torch.Tensor, valid: torch.Tensor, steps: int = 2) -> torch.Tensor:
@@ -333,6 +411,8 @@ class ScaleNet(_Seq2Seq):
         b, t, n, _ = scene.nodes.shape
         valid = scene.valid.reshape(b * t, n)
         edges = scene.edges.reshape(b * t, n, n, 4)
+        if self.config.neighbourhood == "lanes":
+            edges = lane_neighbour_edges(edges, scene.nodes.reshape(b * t, n, 5), valid)
         if self.config.edge_features == "proximity":
             edges = proximity_edges(edges, self.config.proximity_scales)
         rows = _receiver_rows(edges, valid, self.config.edge_normalization)
