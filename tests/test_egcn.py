@@ -119,10 +119,11 @@ def test_masks_zero_invalid_rows_and_padding_changes_nothing() -> None:
     np.testing.assert_array_equal(padded[3:].detach().numpy(), 0.0)
 
 
+@pytest.mark.parametrize("separate", [False, True])
 @pytest.mark.parametrize(("f_in", "f_out", "f_att"), [(5, 32, 8), (32, 16, 4), (16, 16, 2)])
-def test_flop_count_matches_torch_counter(f_in: int, f_out: int, f_att: int) -> None:
+def test_flop_count_matches_torch_counter(f_in: int, f_out: int, f_att: int, separate) -> None:
     n = 9
-    layer = EGCN(f_in, f_out, f_att)
+    layer = EGCN(f_in, f_out, f_att, separate_channels=separate)
     e_hat = torch.rand(n, n, 4)
     with FlopCounterMode(display=False) as counter:
         layer(torch.rand(n, f_in), e_hat, torch.ones(n, dtype=torch.bool))
@@ -160,3 +161,35 @@ def test_eq7_guard_in_float32_with_cancelling_attention() -> None:
         assert torch.isfinite(out).all()
     # The draws did reach rows whose sum nearly cancels (|Σ A| < 1 % of Σ |A|).
     assert worst > 0.99
+
+
+def test_eq8_with_one_weight_matrix_per_channel_by_hand() -> None:
+    rng = np.random.default_rng(13)
+    n, f_in, f_out, f_att = 5, 4, 3, 2
+    e_hat = _edges(rng, n)
+    h = rng.normal(size=(n, f_in))
+    layer = EGCN(f_in, f_out, f_att, separate_channels=True).double()
+    assert layer.w_gcn.shape == (f_in, 4 * f_out)
+    w_gcn = layer.w_gcn.detach().numpy()
+    a = _eq6_by_loops(e_hat, layer.w_att.detach().numpy())
+    a_adj = e_hat * (a / a.sum(axis=1, keepdims=True))[:, :, None]
+    blocks = [w_gcn[:, k * f_out : (k + 1) * f_out] for k in range(4)]
+    expected = np.tanh(sum(a_adj[:, :, k] @ h @ blocks[k] for k in range(4)))
+    ones = torch.ones(n, dtype=torch.bool)
+    got = layer(torch.from_numpy(h), torch.from_numpy(e_hat), ones)
+    np.testing.assert_allclose(got.detach().numpy(), expected, rtol=1e-10)
+    # four equal blocks: the paper's layer with that block as W_gcn
+    paper = EGCN(f_in, f_out, f_att).double()
+    with torch.no_grad():
+        paper.w_att.copy_(layer.w_att)
+        paper.w_gcn.copy_(torch.from_numpy(blocks[1]))
+        layer.w_gcn.copy_(torch.from_numpy(np.tile(blocks[1], (1, 4))))
+    np.testing.assert_allclose(
+        layer(torch.from_numpy(h), torch.from_numpy(e_hat), ones).detach().numpy(),
+        paper(torch.from_numpy(h), torch.from_numpy(e_hat), ones).detach().numpy(),
+        rtol=1e-12,
+    )
+    # masks as the paper's layer does: an invalid vehicle's row is 0
+    valid = torch.tensor([True, True, False, True, True])
+    masked = layer(torch.from_numpy(h), torch.from_numpy(e_hat) * valid[:, None, None], valid)
+    assert not masked[2].any() and torch.isfinite(masked).all()

@@ -220,6 +220,7 @@ def test_config_validation_names_the_field() -> None:
         ScaleNetConfig(edge_features="signed"),
         ScaleNetConfig(node_velocity_change=True),
         ScaleNetConfig(neighbourhood="lanes", gcn_features=(16,), attention_filters=(4,)),
+        ScaleNetConfig(channel_aggregation="separate", edge_features="signed"),
     ],
 )
 def test_open_choices_of_the_paper_are_configurable(config, rng) -> None:
@@ -585,3 +586,25 @@ def test_lanes_neighbourhood_changes_predictions_only_where_it_drops_pairs() -> 
     assert ScaleNetConfig.from_dict(older, complete=True).neighbourhood == "all"
     with pytest.raises(ValueError, match=r"ScaleNetConfig.neighbourhood must be one of"):
         ScaleNetConfig(neighbourhood="lane")  # type: ignore[arg-type]
+
+
+def test_separate_channels_with_equal_blocks_predict_as_the_papers_sum(rng) -> None:
+    scene = _tensors([highway_scene(rng, 6), highway_scene(rng, 4)])
+    torch.manual_seed(1)
+    paper = ScaleNet().eval()
+    separate = ScaleNet(ScaleNetConfig(channel_aggregation="separate")).eval()
+    state = paper.state_dict()
+    for key, value in list(state.items()):
+        if key.endswith("w_gcn"):
+            state[key] = value.repeat(1, 4)  # W_gcn^k = W_gcn for every channel k
+    separate.load_state_dict(state)
+    torch.testing.assert_close(separate(scene), paper(scene), rtol=1e-5, atol=1e-5)
+    # distinct blocks: the channels now reach the embedding separately
+    with torch.no_grad():
+        separate.egcn[0].w_gcn[:, :32].mul_(-1.0)
+    assert not torch.allclose(separate.interaction(scene), paper.interaction(scene), atol=1e-4)
+    older = ScaleNetConfig().to_dict()
+    del older["channel_aggregation"]
+    assert ScaleNetConfig.from_dict(older, complete=True).channel_aggregation == "sum"
+    with pytest.raises(ValueError, match=r"ScaleNetConfig.channel_aggregation must be one of"):
+        ScaleNetConfig(channel_aggregation="concat")  # type: ignore[arg-type]

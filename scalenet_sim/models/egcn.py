@@ -11,6 +11,7 @@ from torch import nn
 __all__ = [
     "EGCN",
     "attention_from_rows",
+    "channel_columns",
     "edge_attention",
     "normalize_attention",
     "receiver_rows",
@@ -84,6 +85,15 @@ def stacked_edge_attention(
     return torch.stack([attention_from_rows(rows, w) for w in w_atts])
 
 
+def channel_columns(edges_norm: torch.Tensor) -> torch.Tensor:
+    """``C[..., l, k·N + i] = Ê[..., l, i, k]``: Ê's four channels side by side, ``[..., N, 4N]``.
+
+    The operand of eq. 8 with one weight matrix per channel (``EGCN(separate_channels=True)``).
+    """
+    n = edges_norm.shape[-2]
+    return edges_norm.movedim(-1, -2).reshape(*edges_norm.shape[:-3], n, 4 * n)
+
+
 def _denominator(attention: torch.Tensor, guard: float, eps: float) -> torch.Tensor:
     """Eq. 7's guarded row sums ``[..., N, 1]`` (see :func:`normalize_attention`)."""
     row = attention.sum(dim=-1, keepdim=True)
@@ -124,10 +134,20 @@ class EGCN(nn.Module):
         out_features: ``f_gcn^l``.
         attention_filters: ``f_att``, the columns of ``W_att``.
         guard: relative denominator floor of eq. 7, see :func:`normalize_attention`.
+        separate_channels: not in the paper — each edge channel k gets its own ``W_gcn^k``:
+            ``H' = tanh(Σ_k A_adj[:, :, k] H W_gcn^k)``, so what a channel says about a pair
+            (e.g. a signed Δx: ahead or behind) is not summed away with the other channels
+            before the product. ``w_gcn`` is then ``[f_in, 4·f_out]``, channel k's block in
+            columns ``k·f_out … (k+1)·f_out``; the aggregation is one product four times as wide.
     """
 
     def __init__(
-        self, in_features: int, out_features: int, attention_filters: int, guard: float = 1e-2
+        self,
+        in_features: int,
+        out_features: int,
+        attention_filters: int,
+        guard: float = 1e-2,
+        separate_channels: bool = False,
     ) -> None:
         super().__init__()
         if min(in_features, out_features, attention_filters) < 1:
@@ -139,7 +159,9 @@ class EGCN(nn.Module):
         self.out_features = out_features
         self.attention_filters = attention_filters
         self.guard = guard
-        self.w_gcn = nn.Parameter(torch.empty(in_features, out_features))
+        self.separate_channels = separate_channels
+        channels = 4 if separate_channels else 1
+        self.w_gcn = nn.Parameter(torch.empty(in_features, channels * out_features))
         self.w_att = nn.Parameter(torch.empty(4, attention_filters))
         self.reset_parameters()
 
@@ -180,6 +202,7 @@ class EGCN(nn.Module):
         valid: torch.Tensor,
         attention: torch.Tensor | None = None,
         channel_sum: torch.Tensor | None = None,
+        channels: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Eq. 8 for one layer.
 
@@ -190,10 +213,14 @@ class EGCN(nn.Module):
             valid: ``[..., N]`` bool; invalid rows of the output are 0.
             attention: optionally this layer's precomputed eq. 6 logits ``[..., N, N]``.
             channel_sum: optionally the precomputed ``Ê.sum(-1)``.
+            channels: with ``separate_channels``, optionally the precomputed
+                :func:`channel_columns` of Ê (``channel_sum`` is then not used).
 
         Returns:
             ``[..., N, f_out]`` H^l.
         """
+        if self.separate_channels:
+            return self._separate(hidden, edges_norm, valid, attention, channels)
         if attention is None or channel_sum is None:
             if edges_norm is None:
                 raise ValueError("EGCN.forward needs edges_norm unless attention and channel_sum")
@@ -214,8 +241,38 @@ class EGCN(nn.Module):
             out = (weighted @ hidden) @ self.w_gcn
         return torch.tanh(out * scale) * valid[..., None]
 
+    def _separate(
+        self,
+        hidden: torch.Tensor,
+        edges_norm: torch.Tensor | None,
+        valid: torch.Tensor,
+        attention: torch.Tensor | None,
+        channels: torch.Tensor | None,
+    ) -> torch.Tensor:
+        """Eq. 8 with one ``W_gcn^k`` per channel: ``[Ã ⊙ Ê_0 … Ã ⊙ Ê_3] · [H W^0; …; H W^3]``."""
+        if channels is None or attention is None:
+            if edges_norm is None:
+                raise ValueError("EGCN.forward needs edges_norm unless attention and channels")
+            if channels is None:
+                channels = channel_columns(edges_norm)
+            if attention is None:
+                attention = edge_attention(edges_norm, self.w_att)
+        n = hidden.shape[-2]
+        lead = channels.shape[:-2]
+        weighted = attention[..., :, None, :] * channels.view(*lead, n, 4, n)
+        weighted = weighted.view(*lead, n, 4 * n)
+        projected = (hidden @ self.w_gcn).view(*hidden.shape[:-1], 4, self.out_features)
+        stacked = projected.transpose(-3, -2).reshape(*hidden.shape[:-2], 4 * n, self.out_features)
+        scale = torch.where(
+            valid[..., :, None], 1.0 / _denominator(attention, self.guard, 1e-6), 0.0
+        )
+        return torch.tanh((weighted @ stacked) * scale) * valid[..., None]
+
     def propagation_flops(self, n: int) -> int:
         """FLOPs of eq. 8's products for one graph of ``n`` nodes (attention excluded)."""
+        if self.separate_channels:
+            wide = 4 * self.out_features
+            return 2 * n * self.in_features * wide + 2 * n * 4 * n * self.out_features
         narrow = min(self.in_features, self.out_features)
         return 2 * n * self.in_features * self.out_features + 2 * n * n * narrow
 

@@ -45,6 +45,7 @@ __all__ = [
 DecoderInput = Literal["encoding", "none"]
 EdgeFeatures = Literal["difference", "proximity", "signed"]
 Neighbourhood = Literal["all", "lanes"]
+ChannelAggregation = Literal["sum", "separate"]
 
 LANE_WIDTH = 4.0
 """[m] highway-env's lane width (``StraightLane.DEFAULT_WIDTH``): the lateral offset the
@@ -121,6 +122,13 @@ class ScaleNetConfig(VLSTMConfig):
     pairs are chosen afresh at every history step, the diagonal follows eq. 5 over the pairs
     kept. A leader's state then reaches its follower through a handful of pairs instead of
     being averaged with every vehicle within the radius."""
+    channel_aggregation: ChannelAggregation = "sum"
+    """How eq. 8 combines the four edge channels. ``"sum"`` — the paper's:
+    ``Σ_k A_adj[:, :, k] H W_gcn`` with one ``W_gcn``, so a pair's four channels become one
+    weight. ``"separate"`` (not in the paper) — one ``W_gcn^k`` per channel
+    (``EGCN(separate_channels=True)``), so a channel's information about a pair is kept apart
+    from the others' (with ``"signed"`` edges, a car ahead and one behind then reach a target
+    with opposite x-channel weights instead of cancelling against the velocity channels)."""
 
     #: Fields added after checkpoints were shipped → the value configs without them meant.
     ADDED_FIELDS = MappingProxyType(
@@ -129,6 +137,7 @@ class ScaleNetConfig(VLSTMConfig):
             "proximity_scales": (20.0, 4.0, 5.0, 1.0),
             "node_velocity_change": False,
             "neighbourhood": "all",
+            "channel_aggregation": "sum",
         }
     )
 
@@ -148,6 +157,7 @@ class ScaleNetConfig(VLSTMConfig):
         self._check_choice("edge_normalization")
         self._check_choice("edge_features")
         self._check_choice("neighbourhood")
+        self._check_choice("channel_aggregation")
         require_field(
             self,
             "proximity_scales",
@@ -367,7 +377,13 @@ class ScaleNet(_Seq2Seq):
         super().__init__(config, extra_features=config.gcn_features[-1])
         sizes = (7 if config.node_velocity_change else 5, *config.gcn_features)
         self.egcn = nn.ModuleList(
-            EGCN(a, b, f, guard=config.attention_guard)
+            EGCN(
+                a,
+                b,
+                f,
+                guard=config.attention_guard,
+                separate_channels=config.channel_aggregation == "separate",
+            )
             for a, b, f in zip(sizes[:-1], sizes[1:], config.attention_filters, strict=True)
         )
         self.norm = nn.BatchNorm1d(config.gcn_features[-1]) if config.batch_norm else None
@@ -423,10 +439,15 @@ class ScaleNet(_Seq2Seq):
             first = torch.cat((first, velocity_change(first, scene.valid)), dim=-1)
         hidden = [first.reshape(b * t, n, -1)]
         # Σ_k Ê[i, j, k] = Σ_k P[j, i, k]: four strided adds beat a reduction over a size-4 axis.
-        channel_sum = (rows[..., 0] + rows[..., 1] + rows[..., 2] + rows[..., 3]).transpose(-1, -2)
+        channel_sum = channels = None
+        if self.config.channel_aggregation == "separate":
+            channels = rows.permute(0, 2, 3, 1).reshape(b * t, n, 4 * n)  # channel_columns(Ê)
+        else:
+            channel_sum = rows[..., 0] + rows[..., 1] + rows[..., 2] + rows[..., 3]
+            channel_sum = channel_sum.transpose(-1, -2)
         for layer in self.egcn:
             logits = attention_from_rows(rows, layer.w_att)
-            hidden.append(layer(hidden[-1], None, valid, logits, channel_sum))
+            hidden.append(layer(hidden[-1], None, valid, logits, channel_sum, channels))
         return hidden
 
     def step_features(self, scene: SceneTensors, histories: Histories) -> torch.Tensor:
