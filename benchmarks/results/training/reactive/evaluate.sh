@@ -1,7 +1,7 @@
 #!/bin/bash
 # Scores the reactive fine-tunes (train.sh and its longer schedules; train_proximity.sh,
-# train_fresh.sh and train_signed.sh where they exist) and the shipped models they started
-# from on the same 10 000 seeded windows of data/reactive's test split and of
+# train_fresh.sh, train_signed.sh, train_velocity.sh, train_graph.sh and train_channels.sh where
+# they exist) and the shipped models they started from on the same 10 000 seeded windows of data/reactive's test split and of
 # data/heldout-reactive (16 rollouts of seeds no model saw).
 # Two sets at a time, one thread each. A later run can be scored alone on the same windows:
 #   ONLY=runs/reactive/scalenet-fresh-velocity/best SUFFIX=_velocity bash $0
@@ -15,7 +15,8 @@ for run in ${RUNS}-long/vlstm ${RUNS}-long/cslstm ${RUNS}-long/scalenet \
     ${RUNS}-long-s6/vlstm ${RUNS}-long-s6/cslstm ${RUNS}-long-s6/scalenet $RUNS/scalenet-seed4 $RUNS/scalenet-proximity \
     $RUNS/scalenet-fresh-difference $RUNS/scalenet-fresh-proximity \
     ${RUNS}-48/vlstm ${RUNS}-48/cslstm ${RUNS}-48/scalenet $RUNS/scalenet-fresh-signed \
-    $RUNS/scalenet-fresh-velocity; do
+    $RUNS/scalenet-fresh-velocity $RUNS/scalenet-fresh-onelayer $RUNS/scalenet-fresh-lanes \
+    $RUNS/scalenet-fresh-separate $RUNS/scalenet-fresh-signed-separate; do
   if [ -f $run/best/config.json ]; then P=$P,$run/best; fi
 done
 if [ -n "$ONLY" ]; then P=cv,$ONLY; fi

@@ -43,6 +43,22 @@ RUNS = {
         "SCALE-Net, fresh EGCN with node velocity change, 16 epochs",
         LONG + "/vlstm/best",
     ),
+    EIGHT + "/scalenet-fresh-onelayer/best": (
+        "SCALE-Net, fresh EGCN with one layer, 16 epochs",
+        LONG + "/vlstm/best",
+    ),
+    EIGHT + "/scalenet-fresh-lanes/best": (
+        "SCALE-Net, fresh EGCN on lane neighbours, 16 epochs",
+        LONG + "/vlstm/best",
+    ),
+    EIGHT + "/scalenet-fresh-separate/best": (
+        "SCALE-Net, fresh EGCN with one W_gcn per channel, 16 epochs",
+        LONG + "/vlstm/best",
+    ),
+    EIGHT + "/scalenet-fresh-signed-separate/best": (
+        "SCALE-Net, fresh EGCN with signed edges and one W_gcn per channel, 16 epochs",
+        LONG + "/vlstm/best",
+    ),
     "runs/reactive-48/{m}/best": (
         "{M}, fine-tuned 8 + 16 + 24 epochs",
         "runs/reactive-48/vlstm/best",
