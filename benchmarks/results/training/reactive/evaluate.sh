@@ -1,8 +1,8 @@
 #!/bin/bash
 # Scores the reactive fine-tunes (train.sh and its longer schedules; train_proximity.sh,
 # train_fresh.sh, train_signed.sh, train_velocity.sh, train_graph.sh and train_channels.sh where
-# they exist) and the shipped models they started from on the same 10 000 seeded windows of data/reactive's test split and of
-# data/heldout-reactive (16 rollouts of seeds no model saw).
+# they exist) and the shipped models they started from on the same 10 000 seeded windows of
+# data/reactive's test split and of data/heldout-reactive (16 rollouts of seeds no model saw).
 # Two sets at a time, one thread each. A later run can be scored alone on the same windows:
 #   ONLY=runs/reactive/scalenet-fresh-velocity/best SUFFIX=_velocity bash $0
 # writes accuracy_<set>_velocity.json (with CV), which table.py merges in.
