@@ -608,3 +608,38 @@ def test_separate_channels_with_equal_blocks_predict_as_the_papers_sum(rng) -> N
     assert ScaleNetConfig.from_dict(older, complete=True).channel_aggregation == "sum"
     with pytest.raises(ValueError, match=r"ScaleNetConfig.channel_aggregation must be one of"):
         ScaleNetConfig(channel_aggregation="concat")  # type: ignore[arg-type]
+
+
+def test_lane_slots_by_hand_and_the_slot_diagnostic_model() -> None:
+    from scalenet_sim.models.scalenet import SLOT_FEATURES, lane_slots, slot_features
+
+    xs, ys = [0, 20, 40, -10, 30, 15, 60, 25], [0, 4, 4, 4, 8, 0, 0, 0.3]
+    scene = _tensors([_lane_scene(xs, ys)])
+    nodes, edges = scene.nodes[0, -1], scene.edges[0, -1]
+    index, found = lane_slots(nodes, edges)
+    # receiver 1 (lane at y 4): own lane ahead 2, behind 3; +y lane ahead 4, behind nobody;
+    # −y lane (the ego's) ahead 7 (25 m), behind 5 (15 m, nearer than the ego)
+    assert found[1].tolist() == [True, True, True, False, True, True]
+    assert [int(index[1, s]) for s in (0, 1, 2, 4, 5)] == [2, 3, 4, 7, 5]
+    assert not found[0].any() and not found[6].any()  # the ego; outside the radius
+    config = ScaleNetConfig(interaction="lane_slots")
+    features = slot_features(nodes, edges, config).view(len(xs), 6, 5)
+    scale = torch.tensor([config.position_scale] * 2 + [config.velocity_scale] * 2)
+    for s, j in ((0, 2), (1, 3), (2, 4), (4, 7), (5, 5)):
+        assert features[1, s, 0] == 1.0
+        torch.testing.assert_close(features[1, s, 1:], (nodes[j, :4] - nodes[1, :4]) * scale)
+    assert not features[1, 3].any() and not features[0].any()
+    # the diagnostic model: no EGCN, the 30 slot features join the encoder's input
+    model = ScaleNet(config).eval()
+    assert len(model.egcn) == 0 and model.norm is None
+    assert model.encoder.input_size == 5 + SLOT_FEATURES
+    interaction = model.interaction(scene)
+    assert interaction.shape == (1, 8, len(xs), SLOT_FEATURES)
+    expected = features.flatten(-2) * scene.valid[0, -1, :, None]
+    torch.testing.assert_close(interaction[0, -1], expected)
+    out = model(scene)
+    assert out.shape == (1, len(xs), 8, 2) and torch.isfinite(out).all()
+    # the neighbours reach the prediction: move the leader of vehicle 1, its prediction changes
+    moved = _lane_scene(xs, ys)
+    moved[0][:, 2, 2] -= 3.0  # vehicle 2 drives 3 m/s slower
+    assert not torch.allclose(model(_tensors([moved]))[0, 1], out[0, 1])

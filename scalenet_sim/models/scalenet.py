@@ -46,6 +46,7 @@ DecoderInput = Literal["encoding", "none"]
 EdgeFeatures = Literal["difference", "proximity", "signed"]
 Neighbourhood = Literal["all", "lanes"]
 ChannelAggregation = Literal["sum", "separate"]
+Interaction = Literal["egcn", "lane_slots"]
 
 LANE_WIDTH = 4.0
 """[m] highway-env's lane width (``StraightLane.DEFAULT_WIDTH``): the lateral offset the
@@ -129,6 +130,14 @@ class ScaleNetConfig(VLSTMConfig):
     (``EGCN(separate_channels=True)``), so a channel's information about a pair is kept apart
     from the others' (with ``"signed"`` edges, a car ahead and one behind then reach a target
     with opposite x-channel weights instead of cancelling against the velocity channels)."""
+    interaction: Interaction = "egcn"
+    """What joins each target's encoder input at every history step. ``"egcn"`` — the paper's
+    H^L. ``"lane_slots"`` (not in the paper; a diagnostic, not SCALE-Net) — no graph
+    convolution at all: the target's six lane neighbours at that step (:func:`lane_slots`), each
+    as a presence flag and its relative (x, y, vx, vy) scaled as the inputs, 30 features in fixed
+    slots — what ``benchmarks/interaction_headroom.py``'s probe reads, so a model trained this
+    way shows what the same training recipe gets out of the neighbours without eqs. 6–8. The
+    EGCN fields are then unused (no EGCN is built)."""
 
     #: Fields added after checkpoints were shipped → the value configs without them meant.
     ADDED_FIELDS = MappingProxyType(
@@ -138,6 +147,7 @@ class ScaleNetConfig(VLSTMConfig):
             "node_velocity_change": False,
             "neighbourhood": "all",
             "channel_aggregation": "sum",
+            "interaction": "egcn",
         }
     )
 
@@ -158,6 +168,7 @@ class ScaleNetConfig(VLSTMConfig):
         self._check_choice("edge_features")
         self._check_choice("neighbourhood")
         self._check_choice("channel_aggregation")
+        self._check_choice("interaction")
         require_field(
             self,
             "proximity_scales",
@@ -187,15 +198,16 @@ def proximity_edges(edges: torch.Tensor, scales: Sequence[float]) -> torch.Tenso
     return near
 
 
-def lane_neighbours(
+def lane_slots(
     nodes: torch.Tensor, edges: torch.Tensor, lane_width: float = LANE_WIDTH
-) -> torch.Tensor:
-    """``keep[..., i, j]``: whether j is one of receiver i's lane neighbours, ``[..., N, N]`` bool.
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Each receiver's six lane-neighbour slots: ``(index, found)``, both ``[..., N, 6]``.
 
-    Among the pairs E connects (off the diagonal, nonzero in some channel: both vehicles valid,
-    the receiver not the ego), j is kept if it is the nearest vehicle ahead (``x_j > x_i``) or
-    the nearest behind (``x_j ≤ x_i``) of i — nearest in ``|x_j − x_i|`` — among those whose
-    lateral offset ``y_j − y_i`` rounds to the same lane, one lane left or one lane right.
+    Slots in the order (own lane, the lane at +y, the lane at −y) × (ahead, behind): among the
+    pairs E connects (off the diagonal, nonzero in some channel: both vehicles valid, the
+    receiver not the ego), the vehicle j nearest in ``|x_j − x_i|`` ahead (``x_j > x_i``) or
+    behind (``x_j ≤ x_i``) of i whose lateral offset ``y_j − y_i`` rounds to that lane.
+    ``found`` is False where a slot is empty (its ``index`` is then meaningless).
 
     Args:
         nodes: ``[..., N, ≥ 2]`` node features X (eq. 1; x, y first, metres).
@@ -209,14 +221,60 @@ def lane_neighbours(
     eye = torch.eye(n, dtype=torch.bool, device=nodes.device)
     connected = (edges.abs().sum(dim=-1) > 0) & ~eye
     distance = dx.abs()
-    keep = torch.zeros_like(connected)
-    for offset in (-1.0, 0.0, 1.0):
+    index, found = [], []
+    for offset in (0.0, 1.0, -1.0):
         in_lane = connected & (lane == offset)
         for side in (in_lane & (dx > 0), in_lane & (dx <= 0)):
             nearest = torch.where(side, distance, math.inf).argmin(dim=-1, keepdim=True)
-            found = torch.gather(side, -1, nearest)  # False where the lane side is empty
-            keep |= torch.zeros_like(keep).scatter_(-1, nearest, found)
+            index.append(nearest)
+            found.append(torch.gather(side, -1, nearest))  # False where the lane side is empty
+    return torch.cat(index, dim=-1), torch.cat(found, dim=-1)
+
+
+def lane_neighbours(
+    nodes: torch.Tensor, edges: torch.Tensor, lane_width: float = LANE_WIDTH
+) -> torch.Tensor:
+    """``keep[..., i, j]``: whether j is in one of receiver i's :func:`lane_slots`, ``[..., N, N]``.
+
+    The nearest vehicle ahead and the nearest behind in i's own lane and in each adjacent lane.
+
+    Args:
+        nodes: ``[..., N, ≥ 2]`` node features X (eq. 1; x, y first, metres).
+        edges: ``[..., N, N, 4]`` E (eqs. 2–5).
+        lane_width: metres per lane.
+    """
+    index, found = lane_slots(nodes, edges, lane_width)
+    keep = torch.zeros(edges.shape[:-1], dtype=torch.bool, device=edges.device)
+    return _scatter_or(keep, index, found)
+
+
+def _scatter_or(keep: torch.Tensor, index: torch.Tensor, found: torch.Tensor) -> torch.Tensor:
+    """``keep[..., i, index[..., i, s]] |= found[..., i, s]`` for every slot s."""
+    for s in range(index.shape[-1]):
+        keep |= torch.zeros_like(keep).scatter_(-1, index[..., s : s + 1], found[..., s : s + 1])
     return keep
+
+
+SLOT_FEATURES = 30
+"""Inputs of the ``"lane_slots"`` interaction per step: six slots × (presence, Δx, Δy, Δvx, Δvy)."""
+
+
+def slot_features(
+    nodes: torch.Tensor, edges: torch.Tensor, config: TrajectoryConfig
+) -> torch.Tensor:
+    """The ``"lane_slots"`` interaction: ``[..., N, 30]`` per receiver and step.
+
+    For each of the six :func:`lane_slots`: a presence flag and the neighbour's (x, y, vx, vy)
+    minus the receiver's, scaled as the model's inputs (``scale_states``); zeros where empty.
+    """
+    index, found = lane_slots(nodes, edges)
+    bar = scale_states(nodes, config)[..., :4]  # [..., N, 4]
+    flat = index.flatten(-2)  # [..., N·6]
+    picked = torch.gather(bar, -2, flat[..., None].expand(*flat.shape, 4))
+    picked = picked.view(*index.shape, 4)  # [..., N, 6, 4]
+    relative = (picked - bar[..., :, None, :]) * found[..., None]
+    out = torch.cat((found[..., None].to(nodes.dtype), relative), dim=-1)
+    return out.flatten(-2)
 
 
 def lane_neighbour_edges(
@@ -374,19 +432,18 @@ class ScaleNet(_Seq2Seq):
 
     def __init__(self, config: ScaleNetConfig | None = None) -> None:
         config = config or ScaleNetConfig()
-        super().__init__(config, extra_features=config.gcn_features[-1])
+        slots = config.interaction == "lane_slots"
+        super().__init__(config, extra_features=SLOT_FEATURES if slots else config.gcn_features[-1])
         sizes = (7 if config.node_velocity_change else 5, *config.gcn_features)
+        layers = zip(sizes[:-1], sizes[1:], config.attention_filters, strict=True)
+        separate = config.channel_aggregation == "separate"
+        # the lane-slot diagnostic has no eqs. 6–8: no EGCN layer, no batch norm
         self.egcn = nn.ModuleList(
-            EGCN(
-                a,
-                b,
-                f,
-                guard=config.attention_guard,
-                separate_channels=config.channel_aggregation == "separate",
-            )
-            for a, b, f in zip(sizes[:-1], sizes[1:], config.attention_filters, strict=True)
+            EGCN(a, b, f, guard=config.attention_guard, separate_channels=separate)
+            for a, b, f in ([] if slots else layers)
         )
-        self.norm = nn.BatchNorm1d(config.gcn_features[-1]) if config.batch_norm else None
+        normed = config.batch_norm and not slots
+        self.norm = nn.BatchNorm1d(config.gcn_features[-1]) if normed else None
 
     def interaction(self, scene: SceneTensors) -> torch.Tensor:
         """H^L of every vehicle at every history step, ``[B, T, N, f_gcn^L]`` (0 where invalid).
@@ -398,6 +455,9 @@ class ScaleNet(_Seq2Seq):
         """
         b, t, n, _ = scene.nodes.shape
         valid = scene.valid.reshape(b * t, n)
+        if self.config.interaction == "lane_slots":
+            slots = slot_features(scene.nodes, scene.edges, self.config)
+            return slots * scene.valid[..., None]
         hidden = self.egcn_layers(scene)[-1]
         if self.norm is not None and not self.training:
             # Eval: an affine map per channel, the same for every row; padded rows stay 0.
