@@ -59,6 +59,10 @@ RUNS = {
         "SCALE-Net, fresh EGCN with signed edges and one W_gcn per channel, 16 epochs",
         LONG + "/vlstm/best",
     ),
+    EIGHT + "/slots-fresh/best": (
+        "Diagnostic, not SCALE-Net: six lane-neighbour slots instead of the EGCN, 16 epochs",
+        LONG + "/vlstm/best",
+    ),
     "runs/reactive-48/{m}/best": (
         "{M}, fine-tuned 8 + 16 + 24 epochs",
         "runs/reactive-48/vlstm/best",
