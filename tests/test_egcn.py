@@ -193,3 +193,29 @@ def test_eq8_with_one_weight_matrix_per_channel_by_hand() -> None:
     valid = torch.tensor([True, True, False, True, True])
     masked = layer(torch.from_numpy(h), torch.from_numpy(e_hat) * valid[:, None, None], valid)
     assert not masked[2].any() and torch.isfinite(masked).all()
+
+
+def test_relation_blocks_by_hand_their_flops_and_the_missing_adjacency() -> None:
+    rng = np.random.default_rng(17)
+    n, f_in, f_out, relations = 5, 4, 3, 3
+    e_hat = torch.from_numpy(_edges(rng, n))
+    h = torch.from_numpy(rng.normal(size=(n, f_in)))
+    layer = EGCN(f_in, f_out, 2, relations=relations).double()
+    assert layer.w_gcn.shape == (f_in, relations * f_out)
+    adjacency = torch.from_numpy(rng.uniform(0.0, 1.0, (n, relations, n)))  # R_r[i, j]
+    ones = torch.ones(n, dtype=torch.bool)
+    got = layer(h, e_hat, ones, columns=adjacency.reshape(n, relations * n))
+    a = torch.from_numpy(_eq6_by_loops(e_hat.numpy(), layer.w_att.detach().numpy()))
+    w = layer.w_gcn.detach()
+    total = sum(
+        (a * adjacency[:, r]) @ h @ w[:, r * f_out : (r + 1) * f_out] for r in range(relations)
+    )
+    expected = torch.tanh(total / a.sum(dim=1, keepdim=True))
+    torch.testing.assert_close(got.detach(), expected, rtol=1e-10, atol=1e-12)
+    with FlopCounterMode(display=False) as counter:
+        layer(h, e_hat, ones, columns=adjacency.reshape(n, relations * n))
+    assert counter.get_total_flops() == layer.flops(n)
+    with pytest.raises(ValueError, match=r"needs their adjacencies"):
+        layer(h, e_hat, ones)
+    with pytest.raises(ValueError, match=r"0 with separate_channels"):
+        EGCN(f_in, f_out, 2, separate_channels=True, relations=3)

@@ -643,3 +643,42 @@ def test_lane_slots_by_hand_and_the_slot_diagnostic_model() -> None:
     moved = _lane_scene(xs, ys)
     moved[0][:, 2, 2] -= 3.0  # vehicle 2 drives 3 m/s slower
     assert not torch.allclose(model(_tensors([moved]))[0, 1], out[0, 1])
+
+
+def test_lane_slot_relations_by_hand_and_equal_blocks_are_the_lanes_graph() -> None:
+    from scalenet_sim.models.scalenet import RELATIONS, lane_slots, relation_masks
+
+    xs, ys = [0, 20, 40, -10, 30, 15, 60, 25], [0, 4, 4, 4, 8, 0, 0, 0.3]
+    scene = _tensors([_lane_scene(xs, ys), _lane_scene([0, 20, 30, 10], [0, 4, 0, 8])])
+    nodes, edges, valid = scene.nodes[0, -1], scene.edges[0, -1], scene.valid[0, -1]
+    masks = relation_masks(*lane_slots(nodes, edges), valid)
+    assert masks.shape == (len(xs), RELATIONS, len(xs))
+    ones = {(r, j) for r in range(RELATIONS) for j in range(len(xs)) if masks[1, r, j]}
+    assert ones == {(0, 2), (1, 3), (2, 4), (4, 7), (5, 5), (6, 1)}  # slot 3 (+y behind) empty
+    assert masks[0].tolist() == [[0.0] * len(xs)] * 6 + [[1.0] + [0.0] * (len(xs) - 1)]
+    assert not masks[6].any()  # outside the radius
+    torch.manual_seed(2)
+    config = ScaleNetConfig(neighbourhood="lanes", relations="lane_slots")
+    relational = ScaleNet(config).eval()
+    assert relational.egcn[0].w_gcn.shape == (5, RELATIONS * 32)
+    lanes = ScaleNet(ScaleNetConfig(neighbourhood="lanes")).eval()
+    state = relational.state_dict()
+    for key in state:
+        if key.endswith("w_gcn"):  # one block for every relation: the lanes graph's layer
+            state[key] = state[key][:, :32].repeat(1, RELATIONS)
+    lanes.load_state_dict({k: (v[:, :32] if k.endswith("w_gcn") else v) for k, v in state.items()})
+    relational.load_state_dict(state)
+    torch.testing.assert_close(relational(scene), lanes(scene), rtol=1e-5, atol=1e-5)
+    with torch.no_grad():  # the leader's block alone changed: the embeddings change
+        relational.egcn[0].w_gcn[:, :32].mul_(-1.0)
+    assert not torch.allclose(relational.interaction(scene), lanes.interaction(scene), atol=1e-4)
+    assert ScaleNetConfig.from_dict(config.to_dict()) == config
+    older = ScaleNetConfig().to_dict()
+    del older["relations"]
+    assert ScaleNetConfig.from_dict(older, complete=True).relations == "none"
+    with pytest.raises(ValueError, match=r"relations must be 'none' unless neighbourhood"):
+        ScaleNetConfig(relations="lane_slots")
+    with pytest.raises(ValueError, match=r"relations must be 'none' unless neighbourhood"):
+        ScaleNetConfig(
+            relations="lane_slots", neighbourhood="lanes", channel_aggregation="separate"
+        )

@@ -139,6 +139,13 @@ class EGCN(nn.Module):
             (e.g. a signed Δx: ahead or behind) is not summed away with the other channels
             before the product. ``w_gcn`` is then ``[f_in, 4·f_out]``, channel k's block in
             columns ``k·f_out … (k+1)·f_out``; the aggregation is one product four times as wide.
+        relations: not in the paper — R > 0 relation types (an R-GCN-style layer): each pair's
+            message goes through the weight of its relation, ``H' = tanh(diag(1/d) Σ_r
+            (A ⊙ R_r) H W_gcn^r)`` with eq. 6's logits A, eq. 7's row sums d and the caller's
+            relation adjacencies ``R_r`` (e.g. ``Σ_k Ê`` restricted to the pairs of relation r,
+            see ``ScaleNetConfig.relations``), given to :meth:`forward` as ``columns``
+            ``[..., N, R·N]``. ``w_gcn`` is ``[f_in, R·f_out]``. Not combinable with
+            ``separate_channels``.
     """
 
     def __init__(
@@ -148,6 +155,7 @@ class EGCN(nn.Module):
         attention_filters: int,
         guard: float = 1e-2,
         separate_channels: bool = False,
+        relations: int = 0,
     ) -> None:
         super().__init__()
         if min(in_features, out_features, attention_filters) < 1:
@@ -155,13 +163,20 @@ class EGCN(nn.Module):
                 "EGCN sizes must be positive; got in_features="
                 f"{in_features}, out_features={out_features}, attention_filters={attention_filters}"
             )
+        if relations < 0 or (relations and separate_channels):
+            raise ValueError(
+                f"EGCN relations must be 0 or a positive count, and 0 with separate_channels; "
+                f"got relations={relations}, separate_channels={separate_channels}"
+            )
         self.in_features = in_features
         self.out_features = out_features
         self.attention_filters = attention_filters
         self.guard = guard
         self.separate_channels = separate_channels
-        channels = 4 if separate_channels else 1
-        self.w_gcn = nn.Parameter(torch.empty(in_features, channels * out_features))
+        self.relations = relations
+        #: weight blocks of W_gcn: 1 (the paper's), 4 (one per channel) or R (one per relation)
+        self.blocks = 4 if separate_channels else max(relations, 1)
+        self.w_gcn = nn.Parameter(torch.empty(in_features, self.blocks * out_features))
         self.w_att = nn.Parameter(torch.empty(4, attention_filters))
         self.reset_parameters()
 
@@ -202,7 +217,7 @@ class EGCN(nn.Module):
         valid: torch.Tensor,
         attention: torch.Tensor | None = None,
         channel_sum: torch.Tensor | None = None,
-        channels: torch.Tensor | None = None,
+        columns: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Eq. 8 for one layer.
 
@@ -213,14 +228,26 @@ class EGCN(nn.Module):
             valid: ``[..., N]`` bool; invalid rows of the output are 0.
             attention: optionally this layer's precomputed eq. 6 logits ``[..., N, N]``.
             channel_sum: optionally the precomputed ``Ê.sum(-1)``.
-            channels: with ``separate_channels``, optionally the precomputed
-                :func:`channel_columns` of Ê (``channel_sum`` is then not used).
+            columns: the blocks' adjacencies side by side, ``[..., N, B·N]`` (``channel_sum``
+                is then not used): with ``separate_channels`` optionally the precomputed
+                :func:`channel_columns` of Ê; with ``relations`` required, block r holding
+                relation r's adjacency ``R_r``.
 
         Returns:
             ``[..., N, f_out]`` H^l.
         """
-        if self.separate_channels:
-            return self._separate(hidden, edges_norm, valid, attention, channels)
+        if self.blocks > 1:
+            if columns is None:
+                if self.relations:
+                    raise ValueError("an EGCN with relations needs their adjacencies (columns)")
+                if edges_norm is None:
+                    raise ValueError("EGCN.forward needs edges_norm unless attention and columns")
+                columns = channel_columns(edges_norm)
+            if attention is None:
+                if edges_norm is None:
+                    raise ValueError("EGCN.forward needs edges_norm unless attention is given")
+                attention = edge_attention(edges_norm, self.w_att)
+            return self._blocks(hidden, valid, attention, columns)
         if attention is None or channel_sum is None:
             if edges_norm is None:
                 raise ValueError("EGCN.forward needs edges_norm unless attention and channel_sum")
@@ -241,28 +268,22 @@ class EGCN(nn.Module):
             out = (weighted @ hidden) @ self.w_gcn
         return torch.tanh(out * scale) * valid[..., None]
 
-    def _separate(
+    def _blocks(
         self,
         hidden: torch.Tensor,
-        edges_norm: torch.Tensor | None,
         valid: torch.Tensor,
-        attention: torch.Tensor | None,
-        channels: torch.Tensor | None,
+        attention: torch.Tensor,
+        columns: torch.Tensor,
     ) -> torch.Tensor:
-        """Eq. 8 with one ``W_gcn^k`` per channel: ``[Ã ⊙ Ê_0 … Ã ⊙ Ê_3] · [H W^0; …; H W^3]``."""
-        if channels is None or attention is None:
-            if edges_norm is None:
-                raise ValueError("EGCN.forward needs edges_norm unless attention and channels")
-            if channels is None:
-                channels = channel_columns(edges_norm)
-            if attention is None:
-                attention = edge_attention(edges_norm, self.w_att)
-        n = hidden.shape[-2]
-        lead = channels.shape[:-2]
-        weighted = attention[..., :, None, :] * channels.view(*lead, n, 4, n)
-        weighted = weighted.view(*lead, n, 4 * n)
-        projected = (hidden @ self.w_gcn).view(*hidden.shape[:-1], 4, self.out_features)
-        stacked = projected.transpose(-3, -2).reshape(*hidden.shape[:-2], 4 * n, self.out_features)
+        """Eq. 8 with one ``W_gcn`` block per adjacency: ``[A ⊙ C_0 … A ⊙ C_B-1] · [H W^0; …]``."""
+        n, blocks = hidden.shape[-2], self.blocks
+        lead = columns.shape[:-2]
+        weighted = attention[..., :, None, :] * columns.view(*lead, n, blocks, n)
+        weighted = weighted.view(*lead, n, blocks * n)
+        projected = (hidden @ self.w_gcn).view(*hidden.shape[:-1], blocks, self.out_features)
+        stacked = projected.transpose(-3, -2).reshape(
+            *hidden.shape[:-2], blocks * n, self.out_features
+        )
         scale = torch.where(
             valid[..., :, None], 1.0 / _denominator(attention, self.guard, 1e-6), 0.0
         )
@@ -270,9 +291,9 @@ class EGCN(nn.Module):
 
     def propagation_flops(self, n: int) -> int:
         """FLOPs of eq. 8's products for one graph of ``n`` nodes (attention excluded)."""
-        if self.separate_channels:
-            wide = 4 * self.out_features
-            return 2 * n * self.in_features * wide + 2 * n * 4 * n * self.out_features
+        if self.blocks > 1:
+            wide = self.blocks * self.out_features
+            return 2 * n * self.in_features * wide + 2 * n * self.blocks * n * self.out_features
         narrow = min(self.in_features, self.out_features)
         return 2 * n * self.in_features * self.out_features + 2 * n * n * narrow
 

@@ -47,6 +47,7 @@ EdgeFeatures = Literal["difference", "proximity", "signed"]
 Neighbourhood = Literal["all", "lanes"]
 ChannelAggregation = Literal["sum", "separate"]
 Interaction = Literal["egcn", "lane_slots"]
+Relations = Literal["none", "lane_slots"]
 
 LANE_WIDTH = 4.0
 """[m] highway-env's lane width (``StraightLane.DEFAULT_WIDTH``): the lateral offset the
@@ -130,6 +131,14 @@ class ScaleNetConfig(VLSTMConfig):
     (``EGCN(separate_channels=True)``), so a channel's information about a pair is kept apart
     from the others' (with ``"signed"`` edges, a car ahead and one behind then reach a target
     with opposite x-channel weights instead of cancelling against the velocity channels)."""
+    relations: Relations = "none"
+    """Whether eq. 8 tells neighbours apart. ``"none"`` — the paper's: one ``W_gcn`` for every
+    pair. ``"lane_slots"`` (not in the paper; needs ``neighbourhood="lanes"``) — an R-GCN-style
+    EGCN: a neighbour's message goes through the weight of its lane slot (:func:`lane_slots`:
+    own lane, the lane at +y, the lane at −y × ahead, behind) and the vehicle's own through a
+    seventh, so the car in front and the one behind no longer reach a target through the same
+    weights; eqs. 6–7's attention and row normalisation stay as they are. W_gcn is then
+    ``[f_in, 7·f_out]`` per layer; still one pass per scene."""
     interaction: Interaction = "egcn"
     """What joins each target's encoder input at every history step. ``"egcn"`` — the paper's
     H^L. ``"lane_slots"`` (not in the paper; a diagnostic, not SCALE-Net) — no graph
@@ -148,6 +157,7 @@ class ScaleNetConfig(VLSTMConfig):
             "neighbourhood": "all",
             "channel_aggregation": "sum",
             "interaction": "egcn",
+            "relations": "none",
         }
     )
 
@@ -169,6 +179,15 @@ class ScaleNetConfig(VLSTMConfig):
         self._check_choice("neighbourhood")
         self._check_choice("channel_aggregation")
         self._check_choice("interaction")
+        self._check_choice("relations")
+        require_field(
+            self,
+            "relations",
+            self.relations == "none"
+            or (self.neighbourhood == "lanes" and self.channel_aggregation == "sum"),
+            "'none' unless neighbourhood is 'lanes' and channel_aggregation 'sum' (its relations "
+            "are the lane slots, one weight per slot instead of one per channel)",
+        )
         require_field(
             self,
             "proximity_scales",
@@ -253,6 +272,27 @@ def _scatter_or(keep: torch.Tensor, index: torch.Tensor, found: torch.Tensor) ->
     for s in range(index.shape[-1]):
         keep |= torch.zeros_like(keep).scatter_(-1, index[..., s : s + 1], found[..., s : s + 1])
     return keep
+
+
+RELATIONS = 7
+"""Relation types of ``ScaleNetConfig(relations="lane_slots")``: the six lane slots and the self."""
+
+
+def relation_masks(
+    index: torch.Tensor,
+    found: torch.Tensor,
+    valid: torch.Tensor,
+    dtype: torch.dtype = torch.float32,
+) -> torch.Tensor:
+    """``M[..., i, r, j]``: 1 where j fills receiver i's lane slot r (r < 6) or j = i (r = 6).
+
+    From :func:`lane_slots`' ``index`` and ``found`` (``[..., N, 6]``) and ``valid`` (``[..., N]``);
+    ``[..., N, 7, N]`` of ``dtype``, 0 elsewhere.
+    """
+    n = index.shape[-2]
+    masks = torch.nn.functional.one_hot(index, n).to(dtype) * found[..., None]
+    own = torch.diag_embed(valid.to(dtype))[..., :, None, :]  # [..., N, 1, N]
+    return torch.cat((masks, own), dim=-2)
 
 
 SLOT_FEATURES = 30
@@ -439,7 +479,14 @@ class ScaleNet(_Seq2Seq):
         separate = config.channel_aggregation == "separate"
         # the lane-slot diagnostic has no eqs. 6–8: no EGCN layer, no batch norm
         self.egcn = nn.ModuleList(
-            EGCN(a, b, f, guard=config.attention_guard, separate_channels=separate)
+            EGCN(
+                a,
+                b,
+                f,
+                guard=config.attention_guard,
+                separate_channels=separate,
+                relations=RELATIONS if config.relations == "lane_slots" else 0,
+            )
             for a, b, f in ([] if slots else layers)
         )
         normed = config.batch_norm and not slots
@@ -487,8 +534,12 @@ class ScaleNet(_Seq2Seq):
         b, t, n, _ = scene.nodes.shape
         valid = scene.valid.reshape(b * t, n)
         edges = scene.edges.reshape(b * t, n, n, 4)
+        slots = None
         if self.config.neighbourhood == "lanes":
-            edges = lane_neighbour_edges(edges, scene.nodes.reshape(b * t, n, 5), valid)
+            nodes = scene.nodes.reshape(b * t, n, 5)
+            edges = lane_neighbour_edges(edges, nodes, valid)
+            if self.config.relations == "lane_slots":
+                slots = relation_masks(*lane_slots(nodes, edges), valid, edges.dtype)
         if self.config.edge_features == "proximity":
             edges = proximity_edges(edges, self.config.proximity_scales)
         rows = _receiver_rows(edges, valid, self.config.edge_normalization)
@@ -499,15 +550,17 @@ class ScaleNet(_Seq2Seq):
             first = torch.cat((first, velocity_change(first, scene.valid)), dim=-1)
         hidden = [first.reshape(b * t, n, -1)]
         # Σ_k Ê[i, j, k] = Σ_k P[j, i, k]: four strided adds beat a reduction over a size-4 axis.
-        channel_sum = channels = None
+        channel_sum = columns = None
         if self.config.channel_aggregation == "separate":
-            channels = rows.permute(0, 2, 3, 1).reshape(b * t, n, 4 * n)  # channel_columns(Ê)
+            columns = rows.permute(0, 2, 3, 1).reshape(b * t, n, 4 * n)  # channel_columns(Ê)
         else:
             channel_sum = rows[..., 0] + rows[..., 1] + rows[..., 2] + rows[..., 3]
             channel_sum = channel_sum.transpose(-1, -2)
+        if slots is not None:  # relation r's adjacency: Σ_k Ê on its pairs, side by side
+            columns = (channel_sum[..., :, None, :] * slots).reshape(b * t, n, RELATIONS * n)
         for layer in self.egcn:
             logits = attention_from_rows(rows, layer.w_att)
-            hidden.append(layer(hidden[-1], None, valid, logits, channel_sum, channels))
+            hidden.append(layer(hidden[-1], None, valid, logits, channel_sum, columns))
         return hidden
 
     def step_features(self, scene: SceneTensors, histories: Histories) -> torch.Tensor:

@@ -1,0 +1,32 @@
+#!/bin/bash
+# The relation lever (#14): the lane-slot diagnostic (train_slots.sh, no EGCN) reaches the probe's
+# headroom with train_fresh.sh's recipe while every EGCN variant stays at 0.99x V-LSTM: eq. 8
+# sends every neighbour through one W_gcn, so a target cannot tell its leader from its
+# follower. ScaleNetConfig(neighbourhood="lanes", relations="lane_slots") (not in the paper) keeps
+# eqs. 6-8 but gives each lane slot (and the self) its own W_gcn block, R-GCN style. Fresh EGCN on
+# the reactive fine-tune's V-LSTM, train_fresh.sh's schedule and seed:
+#   relations   the lane-slot relations;
+#   relationsv  the same with node_velocity_change (a leader's braking over the last second).
+# Usage: bash train_relations.sh VARIANT [VARIANT ...]  (one lane, one thread each; resumable)
+. .venv/bin/activate
+START=${START:-runs/reactive/ft}
+OUT=${OUT:-runs/reactive}
+DATA=${DATA:-data/reactive}
+COMMON="--data $DATA --epochs 12 --lr 5e-4 --epochs2 4 --lr2 1e-4 --epoch-windows 6400 --balance none --truncate-history 0.5 --seed 5 --no-progress --model scalenet --init-from $START/vlstm"
+run() {  # name, args
+  local name=$1 out=$OUT/$1; shift
+  if [ -f $out/state.pt ]; then resume=--resume; else resume=; fi
+  OMP_NUM_THREADS=1 scalenet-sim train --out $out $COMMON "$@" $resume >> $OUT/$name.log 2>&1
+  local rc=$?  # before the date substitution below, which would reset $? to 0
+  echo "$(date -u +%FT%TZ) end $name rc $rc" >> $OUT/queue.log
+}
+mkdir -p $OUT
+for variant in "$@"; do
+  echo "$(date -u +%FT%TZ) start $variant" >> $OUT/queue.log
+  case $variant in
+    relations) run scalenet-fresh-relations --model-config '{"neighbourhood": "lanes", "relations": "lane_slots"}' ;;
+    relationsv) run scalenet-fresh-relations-velocity --model-config '{"neighbourhood": "lanes", "relations": "lane_slots", "node_velocity_change": true}' ;;
+    *) echo "unknown variant $variant (relations, relationsv)" >&2; exit 2 ;;
+  esac
+done
+echo done
