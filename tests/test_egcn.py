@@ -219,3 +219,30 @@ def test_relation_blocks_by_hand_their_flops_and_the_missing_adjacency() -> None
         layer(h, e_hat, ones)
     with pytest.raises(ValueError, match=r"0 with separate_channels"):
         EGCN(f_in, f_out, 2, separate_channels=True, relations=3)
+
+
+def test_relative_relation_messages_by_hand() -> None:
+    rng = np.random.default_rng(19)
+    n, f_in, f_out, relations = 4, 3, 2, 3
+    e_hat = _edges(rng, n)
+    h = rng.normal(size=(n, f_in))
+    adjacency = rng.uniform(0.0, 1.0, (n, relations, n))
+    layer = EGCN(f_in, f_out, 2, relations=relations, relative=True).double()
+    a = _eq6_by_loops(e_hat, layer.w_att.detach().numpy())
+    w = layer.w_gcn.detach().numpy()
+    expected = np.zeros((n, f_out))
+    for i in range(n):
+        total = np.zeros(f_out)
+        for r in range(relations):
+            block = w[:, r * f_out : (r + 1) * f_out]
+            for j in range(n):
+                # the last relation (the self's) carries H_j, the others H_j − H_i
+                message = h[j] if r == relations - 1 else h[j] - h[i]
+                total += a[i, j] * adjacency[i, r, j] * message @ block
+        expected[i] = np.tanh(total / a[i].sum())
+    ones = torch.ones(n, dtype=torch.bool)
+    columns = torch.from_numpy(adjacency.reshape(n, relations * n))
+    got = layer(torch.from_numpy(h), torch.from_numpy(e_hat), ones, columns=columns)
+    np.testing.assert_allclose(got.detach().numpy(), expected, rtol=1e-10, atol=1e-12)
+    with pytest.raises(ValueError, match=r"relative messages need relations ≥ 2"):
+        EGCN(f_in, f_out, 2, relative=True)

@@ -678,6 +678,11 @@ def test_lane_slot_relations_by_hand_and_equal_blocks_are_the_lanes_graph() -> N
     assert ScaleNetConfig.from_dict(older, complete=True).relations == "none"
     with pytest.raises(ValueError, match=r"relations must be 'none' unless neighbourhood"):
         ScaleNetConfig(relations="lane_slots")
+    with pytest.raises(ValueError, match=r"relative_messages must be a bool, True only with"):
+        ScaleNetConfig(relative_messages=True)
+    relative = ScaleNetConfig(neighbourhood="lanes", relations="lane_slots", relative_messages=True)
+    model = ScaleNet(relative).eval()
+    assert model.egcn[0].relative and torch.isfinite(model(scene)).all()
     with pytest.raises(ValueError, match=r"relations must be 'none' unless neighbourhood"):
         ScaleNetConfig(
             relations="lane_slots", neighbourhood="lanes", channel_aggregation="separate"

@@ -146,6 +146,10 @@ class EGCN(nn.Module):
             see ``ScaleNetConfig.relations``), given to :meth:`forward` as ``columns``
             ``[..., N, R·N]``. ``w_gcn`` is ``[f_in, R·f_out]``. Not combinable with
             ``separate_channels``.
+        relative: with ``relations``, relations ``0 … R−2`` carry the neighbour's state minus
+            the receiver's, ``(H_j − H_i) W_gcn^r``, and the last (the self relation) ``H_i``
+            itself — messages as a car-following model reads its neighbours (gaps and closing
+            speeds), not as positions in the ego frame.
     """
 
     def __init__(
@@ -156,6 +160,7 @@ class EGCN(nn.Module):
         guard: float = 1e-2,
         separate_channels: bool = False,
         relations: int = 0,
+        relative: bool = False,
     ) -> None:
         super().__init__()
         if min(in_features, out_features, attention_filters) < 1:
@@ -163,6 +168,8 @@ class EGCN(nn.Module):
                 "EGCN sizes must be positive; got in_features="
                 f"{in_features}, out_features={out_features}, attention_filters={attention_filters}"
             )
+        if relative and relations < 2:
+            raise ValueError(f"EGCN relative messages need relations ≥ 2; got {relations}")
         if relations < 0 or (relations and separate_channels):
             raise ValueError(
                 f"EGCN relations must be 0 or a positive count, and 0 with separate_channels; "
@@ -174,6 +181,7 @@ class EGCN(nn.Module):
         self.guard = guard
         self.separate_channels = separate_channels
         self.relations = relations
+        self.relative = relative
         #: weight blocks of W_gcn: 1 (the paper's), 4 (one per channel) or R (one per relation)
         self.blocks = 4 if separate_channels else max(relations, 1)
         self.w_gcn = nn.Parameter(torch.empty(in_features, self.blocks * out_features))
@@ -279,15 +287,18 @@ class EGCN(nn.Module):
         n, blocks = hidden.shape[-2], self.blocks
         lead = columns.shape[:-2]
         weighted = attention[..., :, None, :] * columns.view(*lead, n, blocks, n)
-        weighted = weighted.view(*lead, n, blocks * n)
         projected = (hidden @ self.w_gcn).view(*hidden.shape[:-1], blocks, self.out_features)
         stacked = projected.transpose(-3, -2).reshape(
             *hidden.shape[:-2], blocks * n, self.out_features
         )
+        out = weighted.view(*lead, n, blocks * n) @ stacked
+        if self.relative:  # Σ_j w_ij (H_j − H_i) W = Σ_j w_ij H_j W − (Σ_j w_ij) H_i W
+            row = weighted[..., :-1, :].sum(dim=-1)  # [..., N, B−1]
+            out = out - (row[..., None] * projected[..., :-1, :]).sum(dim=-2)
         scale = torch.where(
             valid[..., :, None], 1.0 / _denominator(attention, self.guard, 1e-6), 0.0
         )
-        return torch.tanh((weighted @ stacked) * scale) * valid[..., None]
+        return torch.tanh(out * scale) * valid[..., None]
 
     def propagation_flops(self, n: int) -> int:
         """FLOPs of eq. 8's products for one graph of ``n`` nodes (attention excluded)."""

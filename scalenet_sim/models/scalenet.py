@@ -139,6 +139,11 @@ class ScaleNetConfig(VLSTMConfig):
     seventh, so the car in front and the one behind no longer reach a target through the same
     weights; eqs. 6–7's attention and row normalisation stay as they are. W_gcn is then
     ``[f_in, 7·f_out]`` per layer; still one pass per scene."""
+    relative_messages: bool = False
+    """With ``relations="lane_slots"`` (not in the paper): a lane-slot neighbour's message is its
+    embedding minus the receiver's, ``(H_j − H_i) W_gcn^r`` (gaps and closing speeds at the first
+    layer, as the lane-slot diagnostic reads them), the self relation's ``H_i`` itself
+    (``EGCN(relative=True)``)."""
     interaction: Interaction = "egcn"
     """What joins each target's encoder input at every history step. ``"egcn"`` — the paper's
     H^L. ``"lane_slots"`` (not in the paper; a diagnostic, not SCALE-Net) — no graph
@@ -158,6 +163,7 @@ class ScaleNetConfig(VLSTMConfig):
             "channel_aggregation": "sum",
             "interaction": "egcn",
             "relations": "none",
+            "relative_messages": False,
         }
     )
 
@@ -180,6 +186,13 @@ class ScaleNetConfig(VLSTMConfig):
         self._check_choice("channel_aggregation")
         self._check_choice("interaction")
         self._check_choice("relations")
+        require_field(
+            self,
+            "relative_messages",
+            isinstance(self.relative_messages, bool)
+            and (not self.relative_messages or self.relations == "lane_slots"),
+            "a bool, True only with relations 'lane_slots'",
+        )
         require_field(
             self,
             "relations",
@@ -486,6 +499,7 @@ class ScaleNet(_Seq2Seq):
                 guard=config.attention_guard,
                 separate_channels=separate,
                 relations=RELATIONS if config.relations == "lane_slots" else 0,
+                relative=config.relative_messages,
             )
             for a, b, f in ([] if slots else layers)
         )

@@ -6,7 +6,9 @@
 # eqs. 6-8 but gives each lane slot (and the self) its own W_gcn block, R-GCN style. Fresh EGCN on
 # the reactive fine-tune's V-LSTM, train_fresh.sh's schedule and seed:
 #   relations   the lane-slot relations;
-#   relationsv  the same with node_velocity_change (a leader's braking over the last second).
+#   relationsv  the same with node_velocity_change (a leader's braking over the last second);
+#   relative    the lane-slot relations with relative messages ((H_j - H_i) W_r: gaps and closing
+#               speeds, as the lane-slot diagnostic reads its neighbours).
 # Usage: bash train_relations.sh VARIANT [VARIANT ...]  (one lane, one thread each; resumable)
 . .venv/bin/activate
 START=${START:-runs/reactive/ft}
@@ -26,7 +28,8 @@ for variant in "$@"; do
   case $variant in
     relations) run scalenet-fresh-relations --model-config '{"neighbourhood": "lanes", "relations": "lane_slots"}' ;;
     relationsv) run scalenet-fresh-relations-velocity --model-config '{"neighbourhood": "lanes", "relations": "lane_slots", "node_velocity_change": true}' ;;
-    *) echo "unknown variant $variant (relations, relationsv)" >&2; exit 2 ;;
+    relative) run scalenet-fresh-relative --model-config '{"neighbourhood": "lanes", "relations": "lane_slots", "relative_messages": true}' ;;
+    *) echo "unknown variant $variant (relations, relationsv, relative)" >&2; exit 2 ;;
   esac
 done
 echo done
