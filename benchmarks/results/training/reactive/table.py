@@ -59,6 +59,26 @@ RUNS = {
         "SCALE-Net, fresh EGCN with signed edges and one W_gcn per channel, 16 epochs",
         LONG + "/vlstm/best",
     ),
+    EIGHT + "/scalenet-fresh-relations/best": (
+        "SCALE-Net, fresh EGCN with lane-slot relations, 16 epochs",
+        LONG + "/vlstm/best",
+    ),
+    EIGHT + "/scalenet-fresh-relations-velocity/best": (
+        "SCALE-Net, fresh EGCN with lane-slot relations and node velocity change, 16 epochs",
+        LONG + "/vlstm/best",
+    ),
+    EIGHT + "/scalenet-fresh-relative/best": (
+        "SCALE-Net, fresh EGCN with lane-slot relations and relative messages, 16 epochs",
+        LONG + "/vlstm/best",
+    ),
+    EIGHT + "/scalenet-fresh-difference-s6/best": (
+        "SCALE-Net, fresh EGCN on the 8-epoch V-LSTM, 16 epochs, seed 6",
+        LONG + "/vlstm/best",
+    ),
+    EIGHT + "/slots-fresh-s6/best": (
+        "Diagnostic, not SCALE-Net: six lane-neighbour slots instead of the EGCN, 16 epochs, seed 6",
+        LONG + "/vlstm/best",
+    ),
     EIGHT + "/slots-fresh/best": (
         "Diagnostic, not SCALE-Net: six lane-neighbour slots instead of the EGCN, 16 epochs",
         LONG + "/vlstm/best",
