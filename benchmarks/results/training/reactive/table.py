@@ -76,7 +76,8 @@ RUNS = {
         LONG + "/vlstm/best",
     ),
     EIGHT + "/slots-fresh-s6/best": (
-        "Diagnostic, not SCALE-Net: six lane-neighbour slots instead of the EGCN, 16 epochs, seed 6",
+        "Diagnostic, not SCALE-Net: six lane-neighbour slots instead of the EGCN, 16 epochs, "
+        "seed 6",
         LONG + "/vlstm/best",
     ),
     EIGHT + "/slots-fresh/best": (
