@@ -246,3 +246,28 @@ def test_relative_relation_messages_by_hand() -> None:
     np.testing.assert_allclose(got.detach().numpy(), expected, rtol=1e-10, atol=1e-12)
     with pytest.raises(ValueError, match=r"relative messages need relations ≥ 2"):
         EGCN(f_in, f_out, 2, relative=True)
+
+
+def test_relations_without_attention_weigh_each_message_by_its_adjacency() -> None:
+    rng = np.random.default_rng(23)
+    n, f_in, f_out, relations = 4, 3, 2, 3
+    h = torch.from_numpy(rng.normal(size=(n, f_in)))
+    masks = torch.from_numpy((rng.random((n, relations, n)) < 0.5).astype(float))
+    layer = EGCN(f_in, f_out, 4, relations=relations, relative=True, attention=False).double()
+    assert layer.w_att is None and len(list(layer.parameters())) == 1
+    w = layer.w_gcn.detach()
+    valid = torch.tensor([True, True, True, False])
+    got = layer(h, None, valid, columns=masks.reshape(n, relations * n))
+    for i in range(3):
+        total = torch.zeros(f_out, dtype=torch.float64)
+        for r in range(relations):
+            for j in range(n):
+                message = h[j] if r == relations - 1 else h[j] - h[i]
+                total += masks[i, r, j] * message @ w[:, r * f_out : (r + 1) * f_out]
+        torch.testing.assert_close(got[i].detach(), torch.tanh(total), rtol=1e-10, atol=1e-12)
+    assert not got[3].any()
+    with FlopCounterMode(display=False) as counter:
+        layer(h, None, valid, columns=masks.reshape(n, relations * n))
+    assert counter.get_total_flops() == layer.flops(n)
+    with pytest.raises(ValueError, match=r"without attention needs relations ≥ 1"):
+        EGCN(f_in, f_out, 4, attention=False)

@@ -683,6 +683,26 @@ def test_lane_slot_relations_by_hand_and_equal_blocks_are_the_lanes_graph() -> N
     relative = ScaleNetConfig(neighbourhood="lanes", relations="lane_slots", relative_messages=True)
     model = ScaleNet(relative).eval()
     assert model.egcn[0].relative and torch.isfinite(model(scene)).all()
+    with pytest.raises(ValueError, match=r"relation_attention must be a bool, False only with"):
+        ScaleNetConfig(relation_attention=False)
+    unit = ScaleNet(
+        ScaleNetConfig(
+            neighbourhood="lanes",
+            relations="lane_slots",
+            relative_messages=True,
+            relation_attention=False,
+        )
+    ).eval()
+    assert all(layer.w_att is None for layer in unit.egcn)
+    assert torch.isfinite(unit(scene)).all()
+    # unit weights: receiver 1's first layer reads its six slots' state differences linearly
+    first = unit.egcn[0]
+    h0 = unit.egcn_layers(scene)[0][7]  # scene 0, last step
+    w = first.w_gcn.detach()
+    total = h0[1] @ w[:, 6 * 32 :]  # the self relation
+    for r, j in ((0, 2), (1, 3), (2, 4), (4, 7), (5, 5)):
+        total = total + (h0[j] - h0[1]) @ w[:, r * 32 : (r + 1) * 32]
+    torch.testing.assert_close(unit.egcn_layers(scene)[1][7, 1], torch.tanh(total))
     with pytest.raises(ValueError, match=r"relations must be 'none' unless neighbourhood"):
         ScaleNetConfig(
             relations="lane_slots", neighbourhood="lanes", channel_aggregation="separate"

@@ -150,6 +150,9 @@ class EGCN(nn.Module):
             the receiver's, ``(H_j − H_i) W_gcn^r``, and the last (the self relation) ``H_i``
             itself — messages as a car-following model reads its neighbours (gaps and closing
             speeds), not as positions in the ego frame.
+        attention: False (with ``relations``; an ablation, not the paper) drops eqs. 6–7:
+            each relation's adjacency ``R_r`` weighs its messages as given (no ``W_att``, no
+            row normalisation): ``H' = tanh(Σ_r R_r H W_gcn^r)``.
     """
 
     def __init__(
@@ -161,6 +164,7 @@ class EGCN(nn.Module):
         separate_channels: bool = False,
         relations: int = 0,
         relative: bool = False,
+        attention: bool = True,
     ) -> None:
         super().__init__()
         if min(in_features, out_features, attention_filters) < 1:
@@ -168,6 +172,8 @@ class EGCN(nn.Module):
                 "EGCN sizes must be positive; got in_features="
                 f"{in_features}, out_features={out_features}, attention_filters={attention_filters}"
             )
+        if not attention and relations < 1:
+            raise ValueError(f"an EGCN without attention needs relations ≥ 1; got {relations}")
         if relative and relations < 2:
             raise ValueError(f"EGCN relative messages need relations ≥ 2; got {relations}")
         if relations < 0 or (relations and separate_channels):
@@ -182,17 +188,23 @@ class EGCN(nn.Module):
         self.separate_channels = separate_channels
         self.relations = relations
         self.relative = relative
+        self.use_attention = attention
         #: weight blocks of W_gcn: 1 (the paper's), 4 (one per channel) or R (one per relation)
         self.blocks = 4 if separate_channels else max(relations, 1)
         self.w_gcn = nn.Parameter(torch.empty(in_features, self.blocks * out_features))
-        self.w_att = nn.Parameter(torch.empty(4, attention_filters))
+        if attention:
+            self.w_att = nn.Parameter(torch.empty(4, attention_filters))
+        else:  # nothing to learn for eq. 6
+            self.register_parameter("w_att", None)
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
         """Glorot-uniform initialisation of both weight matrices."""
         nn.init.xavier_uniform_(self.w_gcn)
-        # W_att W_attᵀ enters A quadratically: scale so that Gram entries start near 1/4.
-        nn.init.uniform_(self.w_att, 0.0, 2.0 * math.sqrt(3.0 / (4 * self.attention_filters)))
+        if self.w_att is not None:
+            # W_att W_attᵀ enters A quadratically: scale so that Gram entries start near 1/4.
+            bound = 2.0 * math.sqrt(3.0 / (4 * self.attention_filters))
+            nn.init.uniform_(self.w_att, 0.0, bound)
 
     def adjacency(
         self,
@@ -251,11 +263,11 @@ class EGCN(nn.Module):
                 if edges_norm is None:
                     raise ValueError("EGCN.forward needs edges_norm unless attention and columns")
                 columns = channel_columns(edges_norm)
-            if attention is None:
+            if attention is None and self.use_attention:
                 if edges_norm is None:
                     raise ValueError("EGCN.forward needs edges_norm unless attention is given")
                 attention = edge_attention(edges_norm, self.w_att)
-            return self._blocks(hidden, valid, attention, columns)
+            return self._blocks(hidden, valid, attention if self.use_attention else None, columns)
         if attention is None or channel_sum is None:
             if edges_norm is None:
                 raise ValueError("EGCN.forward needs edges_norm unless attention and channel_sum")
@@ -280,13 +292,18 @@ class EGCN(nn.Module):
         self,
         hidden: torch.Tensor,
         valid: torch.Tensor,
-        attention: torch.Tensor,
+        attention: torch.Tensor | None,
         columns: torch.Tensor,
     ) -> torch.Tensor:
-        """Eq. 8 with one ``W_gcn`` block per adjacency: ``[A ⊙ C_0 … A ⊙ C_B-1] · [H W^0; …]``."""
+        """Eq. 8 with one ``W_gcn`` block per adjacency: ``[A ⊙ C_0 … A ⊙ C_B-1] · [H W^0; …]``.
+
+        ``attention`` None: no eqs. 6–7 (the blocks' adjacencies as given, no row scaling).
+        """
         n, blocks = hidden.shape[-2], self.blocks
         lead = columns.shape[:-2]
-        weighted = attention[..., :, None, :] * columns.view(*lead, n, blocks, n)
+        weighted = columns.view(*lead, n, blocks, n)
+        if attention is not None:
+            weighted = attention[..., :, None, :] * weighted
         projected = (hidden @ self.w_gcn).view(*hidden.shape[:-1], blocks, self.out_features)
         stacked = projected.transpose(-3, -2).reshape(
             *hidden.shape[:-2], blocks * n, self.out_features
@@ -295,6 +312,8 @@ class EGCN(nn.Module):
         if self.relative:  # Σ_j w_ij (H_j − H_i) W = Σ_j w_ij H_j W − (Σ_j w_ij) H_i W
             row = weighted[..., :-1, :].sum(dim=-1)  # [..., N, B−1]
             out = out - (row[..., None] * projected[..., :-1, :]).sum(dim=-2)
+        if attention is None:
+            return torch.tanh(out) * valid[..., None]
         scale = torch.where(
             valid[..., :, None], 1.0 / _denominator(attention, self.guard, 1e-6), 0.0
         )
@@ -312,6 +331,8 @@ class EGCN(nn.Module):
         """Matrix-product FLOPs (2 per multiply-add) of one call on ``graphs`` graphs of n nodes."""
         f = self.attention_filters
         once = 0
+        if not self.use_attention:
+            return graphs * self.propagation_flops(n)
         if f <= 4:
             attention = 2 * n * n * 4 * f + 2 * n**3 * f
         else:  # the Gram matrix W Wᵀ once per call, then P·G and (P·G)·Pᵀ per graph

@@ -144,6 +144,11 @@ class ScaleNetConfig(VLSTMConfig):
     embedding minus the receiver's, ``(H_j − H_i) W_gcn^r`` (gaps and closing speeds at the first
     layer, as the lane-slot diagnostic reads them), the self relation's ``H_i`` itself
     (``EGCN(relative=True)``)."""
+    relation_attention: bool = True
+    """With ``relations="lane_slots"``: False (an ablation, not the paper) drops eqs. 6–7 — every
+    lane-slot neighbour's (and the self's) message weighs 1, no attention, no row normalisation
+    (``EGCN(attention=False)``), so with ``relative_messages`` the first layer reads the
+    gaps and closing speeds to the six neighbours linearly, as the lane-slot diagnostic does."""
     interaction: Interaction = "egcn"
     """What joins each target's encoder input at every history step. ``"egcn"`` — the paper's
     H^L. ``"lane_slots"`` (not in the paper; a diagnostic, not SCALE-Net) — no graph
@@ -164,6 +169,7 @@ class ScaleNetConfig(VLSTMConfig):
             "interaction": "egcn",
             "relations": "none",
             "relative_messages": False,
+            "relation_attention": True,
         }
     )
 
@@ -192,6 +198,13 @@ class ScaleNetConfig(VLSTMConfig):
             isinstance(self.relative_messages, bool)
             and (not self.relative_messages or self.relations == "lane_slots"),
             "a bool, True only with relations 'lane_slots'",
+        )
+        require_field(
+            self,
+            "relation_attention",
+            isinstance(self.relation_attention, bool)
+            and (self.relation_attention or self.relations == "lane_slots"),
+            "a bool, False only with relations 'lane_slots'",
         )
         require_field(
             self,
@@ -500,6 +513,7 @@ class ScaleNet(_Seq2Seq):
                 separate_channels=separate,
                 relations=RELATIONS if config.relations == "lane_slots" else 0,
                 relative=config.relative_messages,
+                attention=config.relation_attention,
             )
             for a, b, f in ([] if slots else layers)
         )
@@ -570,10 +584,12 @@ class ScaleNet(_Seq2Seq):
         else:
             channel_sum = rows[..., 0] + rows[..., 1] + rows[..., 2] + rows[..., 3]
             channel_sum = channel_sum.transpose(-1, -2)
-        if slots is not None:  # relation r's adjacency: Σ_k Ê on its pairs, side by side
+        if slots is not None and not self.config.relation_attention:  # unit weights
+            columns = slots.reshape(b * t, n, RELATIONS * n)
+        elif slots is not None:  # relation r's adjacency: Σ_k Ê on its pairs, side by side
             columns = (channel_sum[..., :, None, :] * slots).reshape(b * t, n, RELATIONS * n)
         for layer in self.egcn:
-            logits = attention_from_rows(rows, layer.w_att)
+            logits = attention_from_rows(rows, layer.w_att) if layer.use_attention else None
             hidden.append(layer(hidden[-1], None, valid, logits, channel_sum, columns))
         return hidden
 

@@ -8,7 +8,9 @@
 #   relations   the lane-slot relations;
 #   relationsv  the same with node_velocity_change (a leader's braking over the last second);
 #   relative    the lane-slot relations with relative messages ((H_j - H_i) W_r: gaps and closing
-#               speeds, as the lane-slot diagnostic reads its neighbours).
+#               speeds, as the lane-slot diagnostic reads its neighbours);
+#   unit        relative messages with eqs. 6-7 dropped (relation_attention false: every slot
+#               message weighs 1), the ablation between the EGCN and the slot diagnostic.
 # Usage: bash train_relations.sh VARIANT [VARIANT ...]  (one lane, one thread each; resumable)
 . .venv/bin/activate
 START=${START:-runs/reactive/ft}
@@ -29,7 +31,8 @@ for variant in "$@"; do
     relations) run scalenet-fresh-relations --model-config '{"neighbourhood": "lanes", "relations": "lane_slots"}' ;;
     relationsv) run scalenet-fresh-relations-velocity --model-config '{"neighbourhood": "lanes", "relations": "lane_slots", "node_velocity_change": true}' ;;
     relative) run scalenet-fresh-relative --model-config '{"neighbourhood": "lanes", "relations": "lane_slots", "relative_messages": true}' ;;
-    *) echo "unknown variant $variant (relations, relationsv, relative)" >&2; exit 2 ;;
+    unit) run scalenet-fresh-relative-unit --model-config '{"neighbourhood": "lanes", "relations": "lane_slots", "relative_messages": true, "relation_attention": false}' ;;
+    *) echo "unknown variant $variant (relations, relationsv, relative, unit)" >&2; exit 2 ;;
   esac
 done
 echo done
