@@ -76,6 +76,11 @@ RUNS = {
         "16 epochs",
         LONG + "/vlstm/best",
     ),
+    EIGHT + "/scalenet-fresh-relative-unit-s6/best": (
+        "SCALE-Net, fresh EGCN with lane-slot relations, relative messages and no eqs. 6–7, "
+        "16 epochs, seed 6",
+        LONG + "/vlstm/best",
+    ),
     EIGHT + "/scalenet-fresh-difference-s6/best": (
         "SCALE-Net, fresh EGCN on the 8-epoch V-LSTM, 16 epochs, seed 6",
         LONG + "/vlstm/best",

@@ -11,14 +11,17 @@
 #               speeds, as the lane-slot diagnostic reads its neighbours);
 #   unit        relative messages with eqs. 6-7 dropped (relation_attention false: every slot
 #               message weighs 1), the ablation between the EGCN and the slot diagnostic.
-# Usage: bash train_relations.sh VARIANT [VARIANT ...]  (one lane, one thread each; resumable)
+# Usage: bash train_relations.sh VARIANT [VARIANT ...]  (one lane, one thread each; resumable);
+# SEED=6 bash train_relations.sh unit  trains a second seed into <run>-s6.
 . .venv/bin/activate
 START=${START:-runs/reactive/ft}
 OUT=${OUT:-runs/reactive}
 DATA=${DATA:-data/reactive}
-COMMON="--data $DATA --epochs 12 --lr 5e-4 --epochs2 4 --lr2 1e-4 --epoch-windows 6400 --balance none --truncate-history 0.5 --seed 5 --no-progress --model scalenet --init-from $START/vlstm"
+SEED=${SEED:-5}
+COMMON="--data $DATA --epochs 12 --lr 5e-4 --epochs2 4 --lr2 1e-4 --epoch-windows 6400 --balance none --truncate-history 0.5 --seed $SEED --no-progress --model scalenet --init-from $START/vlstm"
+if [ "$SEED" = 5 ]; then TAG=; else TAG=-s$SEED; fi
 run() {  # name, args
-  local name=$1 out=$OUT/$1; shift
+  local name=$1$TAG out=$OUT/$1$TAG; shift
   if [ -f $out/state.pt ]; then resume=--resume; else resume=; fi
   OMP_NUM_THREADS=1 scalenet-sim train --out $out $COMMON "$@" $resume >> $OUT/$name.log 2>&1
   local rc=$?  # before the date substitution below, which would reset $? to 0
@@ -26,7 +29,7 @@ run() {  # name, args
 }
 mkdir -p $OUT
 for variant in "$@"; do
-  echo "$(date -u +%FT%TZ) start $variant" >> $OUT/queue.log
+  echo "$(date -u +%FT%TZ) start $variant seed $SEED" >> $OUT/queue.log
   case $variant in
     relations) run scalenet-fresh-relations --model-config '{"neighbourhood": "lanes", "relations": "lane_slots"}' ;;
     relationsv) run scalenet-fresh-relations-velocity --model-config '{"neighbourhood": "lanes", "relations": "lane_slots", "node_velocity_change": true}' ;;
