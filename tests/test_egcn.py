@@ -271,3 +271,12 @@ def test_relations_without_attention_weigh_each_message_by_its_adjacency() -> No
     assert counter.get_total_flops() == layer.flops(n)
     with pytest.raises(ValueError, match=r"without attention needs relations ≥ 1"):
         EGCN(f_in, f_out, 4, attention=False)
+
+
+def test_a_single_relation_without_attention_is_its_adjacency_times_h_w() -> None:
+    rng = np.random.default_rng(29)
+    h = torch.from_numpy(rng.normal(size=(3, 2)))
+    adjacency = torch.from_numpy(rng.uniform(0.0, 1.0, (3, 3)))
+    layer = EGCN(2, 2, 4, relations=1, attention=False).double()
+    got = layer(h, None, torch.ones(3, dtype=torch.bool), columns=adjacency)
+    torch.testing.assert_close(got, torch.tanh(adjacency @ h @ layer.w_gcn))

@@ -191,6 +191,7 @@ class EGCN(nn.Module):
         self.use_attention = attention
         #: weight blocks of W_gcn: 1 (the paper's), 4 (one per channel) or R (one per relation)
         self.blocks = 4 if separate_channels else max(relations, 1)
+        self._wide = separate_channels or relations > 0  # eq. 8 through _blocks
         self.w_gcn = nn.Parameter(torch.empty(in_features, self.blocks * out_features))
         if attention:
             self.w_att = nn.Parameter(torch.empty(4, attention_filters))
@@ -256,7 +257,7 @@ class EGCN(nn.Module):
         Returns:
             ``[..., N, f_out]`` H^l.
         """
-        if self.blocks > 1:
+        if self._wide:
             if columns is None:
                 if self.relations:
                     raise ValueError("an EGCN with relations needs their adjacencies (columns)")
@@ -321,7 +322,7 @@ class EGCN(nn.Module):
 
     def propagation_flops(self, n: int) -> int:
         """FLOPs of eq. 8's products for one graph of ``n`` nodes (attention excluded)."""
-        if self.blocks > 1:
+        if self._wide:
             wide = self.blocks * self.out_features
             return 2 * n * self.in_features * wide + 2 * n * self.blocks * n * self.out_features
         narrow = min(self.in_features, self.out_features)
