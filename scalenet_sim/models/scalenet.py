@@ -33,13 +33,18 @@ from scalenet_sim.models.egcn import EGCN, attention_from_rows
 
 __all__ = [
     "LANE_WIDTH",
+    "RELATIONS",
+    "SLOT_FEATURES",
     "VLSTM",
     "ScaleNet",
     "ScaleNetConfig",
     "VLSTMConfig",
     "lane_neighbour_edges",
     "lane_neighbours",
+    "lane_slots",
     "proximity_edges",
+    "relation_masks",
+    "slot_features",
 ]
 
 DecoderInput = Literal["encoding", "none"]
