@@ -294,15 +294,9 @@ def lane_neighbours(
         lane_width: metres per lane.
     """
     index, found = lane_slots(nodes, edges, lane_width)
-    keep = torch.zeros(edges.shape[:-1], dtype=torch.bool, device=edges.device)
-    return _scatter_or(keep, index, found)
-
-
-def _scatter_or(keep: torch.Tensor, index: torch.Tensor, found: torch.Tensor) -> torch.Tensor:
-    """``keep[..., i, index[..., i, s]] |= found[..., i, s]`` for every slot s."""
-    for s in range(index.shape[-1]):
-        keep |= torch.zeros_like(keep).scatter_(-1, index[..., s : s + 1], found[..., s : s + 1])
-    return keep
+    # a count per pair, not a bool scatter: an empty slot's index may repeat a filled one's
+    count = torch.zeros(edges.shape[:-1], dtype=torch.int32, device=edges.device)
+    return count.scatter_add_(-1, index, found.to(torch.int32)) > 0
 
 
 RELATIONS = 7
