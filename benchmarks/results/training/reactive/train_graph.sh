@@ -9,19 +9,7 @@
 #             "lanes": the nearest vehicle ahead and behind in its own and each adjacent lane);
 #   lanes1    both.
 # Usage: bash train_graph.sh VARIANT [VARIANT ...]  (one lane, one thread each; resumable)
-. .venv/bin/activate
-START=${START:-runs/reactive/ft}
-OUT=${OUT:-runs/reactive}
-DATA=${DATA:-data/reactive}
-COMMON="--data $DATA --epochs 12 --lr 5e-4 --epochs2 4 --lr2 1e-4 --epoch-windows 6400 --balance none --truncate-history 0.5 --seed 5 --no-progress --model scalenet --init-from $START/vlstm"
-run() {  # name, args
-  local name=$1 out=$OUT/$1; shift
-  if [ -f $out/state.pt ]; then resume=--resume; else resume=; fi
-  OMP_NUM_THREADS=1 scalenet-sim train --out $out $COMMON "$@" $resume >> $OUT/$name.log 2>&1
-  local rc=$?  # before the date substitution below, which would reset $? to 0
-  echo "$(date -u +%FT%TZ) end $name rc $rc" >> $OUT/queue.log
-}
-mkdir -p $OUT
+. benchmarks/results/training/reactive/fresh_recipe.sh
 for variant in "$@"; do
   echo "$(date -u +%FT%TZ) start $variant" >> $OUT/queue.log
   case $variant in
