@@ -33,7 +33,7 @@ register_agent("random", RandomAgent)
 register_agent("idm", IDMAgent)
 for _name in shipped_agent_names():
     register_agent(_name, lambda _n=_name: _load_shipped(_n))
-for _predictor in ("cv", "vlstm", "cslstm", "scalenet", "oracle"):
+for _predictor in ("cv", "vlstm", "cslstm", "scalenet", "scalenet-r", "oracle"):
     register_agent(
         f"planner-{_predictor}",
         lambda _p=_predictor, **kwargs: PredictivePlanner(predictor=_p, **kwargs),

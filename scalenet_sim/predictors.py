@@ -42,6 +42,7 @@ from scalenet_sim.models.common import MAX_DT, MAX_STEPS, constant_velocity
 __all__ = [
     "INT8_FLOAT_LAYERS",
     "SHIPPED_CHECKPOINTS",
+    "SHIPPED_VARIANTS",
     "ConstantVelocityPredictor",
     "NeuralPredictor",
     "Prediction",
@@ -301,7 +302,28 @@ def available_predictors() -> list[str]:
     return sorted(_REGISTRY)
 
 
-def _learned_factory(model_type: str) -> PredictorFactory:
+#: Shipped predictors that are not one of the model types at its defaults: name → (model type,
+#: model config). ``scalenet-r`` is SCALE-Net with the unit-weight relational layer (the lane-slot
+#: relations, relative messages and every slot message weighted 1 instead of eqs. 6–7's
+#: attention), a departure from the paper measured ahead of every shipped predictor on the
+#: interacting populations (README, "The unit-weight relational layer on the shipped
+#: populations"). ``pretrained=False`` builds the same architecture with fresh weights.
+SHIPPED_VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
+    "scalenet-r": (
+        "scalenet",
+        {
+            "neighbourhood": "lanes",
+            "relations": "lane_slots",
+            "relative_messages": True,
+            "relation_attention": False,
+        },
+    ),
+}
+
+
+def _learned_factory(
+    name: str, model_type: str, model_config: dict[str, Any] | None = None
+) -> PredictorFactory:
     def factory(
         pretrained: bool = True,
         device: str | torch.device = "cpu",
@@ -311,16 +333,27 @@ def _learned_factory(model_type: str) -> PredictorFactory:
     ) -> Predictor:
         options = {"radius": radius, "precision": precision, "min_history": min_history}
         if not pretrained:
-            return NeuralPredictor(build_model(model_type), device=device, **options)
-        path = SHIPPED_CHECKPOINTS / model_type
+            predictor = NeuralPredictor(
+                build_model(model_type, model_config), device=device, **options
+            )
+            predictor.name = name
+            return predictor
+        path = SHIPPED_CHECKPOINTS / name
         if not (path / "config.json").is_file():
             raise FileNotFoundError(
-                f"no trained {model_type!r} checkpoint is shipped with this version of "
+                f"no trained {name!r} checkpoint is shipped with this version of "
                 f"scalenet-sim (looked in {path}); pass pretrained=False for initialised weights, "
                 "or the path of a checkpoint directory you trained"
             )
         model, info = load_checkpoint(path, device)
-        return NeuralPredictor(model, info, device=device, **options)
+        if info.model_type != model_type:
+            raise ValueError(
+                f"the shipped {name!r} checkpoint in {path} is a {info.model_type!r} model; "
+                f"expected {model_type!r}"
+            )
+        predictor = NeuralPredictor(model, info, device=device, **options)
+        predictor.name = name
+        return predictor
 
     return factory
 
@@ -330,7 +363,9 @@ register_predictor(
     lambda pretrained=True, device="cpu", radius=50.0: ConstantVelocityPredictor(radius=radius),
 )
 for _model_type in MODEL_TYPES:
-    register_predictor(_model_type, _learned_factory(_model_type))
+    register_predictor(_model_type, _learned_factory(_model_type, _model_type))
+for _name, (_model_type, _model_config) in SHIPPED_VARIANTS.items():
+    register_predictor(_name, _learned_factory(_name, _model_type, _model_config))
 
 
 def load_predictor(
@@ -344,8 +379,9 @@ def load_predictor(
     """Get a predictor by registered name, checkpoint path, or pass one through.
 
     Args:
-        name_or_path: ``"cv"``, ``"vlstm"``, ``"cslstm"``, ``"scalenet"`` (or another registered
-            name), a checkpoint directory (or its ``config.json``), or a :class:`Predictor`.
+        name_or_path: ``"cv"``, ``"vlstm"``, ``"cslstm"``, ``"scalenet"``, ``"scalenet-r"`` (see
+            :data:`SHIPPED_VARIANTS`) or another registered name, a checkpoint directory (or its
+            ``config.json``), or a :class:`Predictor`.
         pretrained: for learned names, load the shipped trained weights (``False``: fresh
             initialisation). Ignored for paths and for ``"cv"``.
         device: ``"cpu"`` or ``"cuda"``.

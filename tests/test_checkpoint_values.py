@@ -297,3 +297,34 @@ def test_shipped_checkpoints_pass_every_check(name, rng) -> None:
     states, valid = highway_scene(rng, 6, spread=20.0)
     prediction = predictor.predict(states, valid)
     assert prediction.valid[1:].all() and np.isfinite(prediction.future).all()
+
+
+def test_shipped_relational_variant_is_the_unit_weight_layer_with_its_provenance(rng) -> None:
+    """``scalenet-r``: a SCALE-Net checkpoint whose config is the registered variant's, whose
+    fresh build has the same parameters, and whose predictions are not the paper model's."""
+    from scalenet_sim.models import build_model
+    from scalenet_sim.predictors import SHIPPED_VARIANTS
+
+    model_type, variant = SHIPPED_VARIANTS["scalenet-r"]
+    model, info = load_checkpoint(SHIPPED_CHECKPOINTS / "scalenet-r")
+    assert info.model_type == model_type == "scalenet"
+    for field, value in variant.items():
+        assert getattr(model.config, field) == value, field
+    fresh = build_model(model_type, variant)
+    assert {k: v.shape for k, v in fresh.state_dict().items()} == {
+        k: v.shape for k, v in model.state_dict().items()
+    }
+    assert all(torch.isfinite(t).all() for t in model.state_dict().values())
+    metadata = info.metadata
+    assert metadata["schedule"]["model_config"] == variant
+    assert metadata["warm_start_from"][0]["path"] == "runs/shipped-v1/vlstm"
+    assert set(metadata["test_metrics"]) == {"test", "heterogeneous", "aggressive", "default"}
+    for report in metadata["test_metrics"].values():
+        assert 0.1 < report["rmse"]["1s"] < report["rmse"]["4s"] < 4.0
+
+    relational, paper = load_predictor("scalenet-r"), load_predictor("scalenet")
+    assert relational.name == "scalenet-r"
+    states, valid = highway_scene(rng, 8, spread=20.0)
+    a, b = relational.predict(states, valid), paper.predict(states, valid)
+    assert a.valid[1:].all() and np.isfinite(a.future).all()
+    assert np.abs(a.future - b.future)[1:].max() > 1e-3

@@ -18,6 +18,7 @@ from scalenet_sim.checkpoint import (
 )
 from scalenet_sim.models import ScaleNet, ScaleNetConfig, build_model
 from scalenet_sim.predictors import (
+    SHIPPED_VARIANTS,
     ConstantVelocityPredictor,
     NeuralPredictor,
     Predictor,
@@ -27,13 +28,14 @@ from scalenet_sim.predictors import (
 )
 from tests.conftest import highway_scene
 
-LEARNED = ("cslstm", "scalenet", "vlstm")
+LEARNED = ("cslstm", "scalenet", "vlstm")  # the model types
+NAMED = (*LEARNED, "scalenet-r")  # every learned predictor shipped by name
 
 
 def test_registered_names() -> None:
-    assert {"cv", *LEARNED} <= set(available_predictors())
+    assert {"cv", *NAMED} <= set(available_predictors())
     assert isinstance(load_predictor("cv"), ConstantVelocityPredictor)
-    for name in LEARNED:
+    for name in NAMED:
         predictor = load_predictor(name, pretrained=False)
         assert isinstance(predictor, NeuralPredictor) and predictor.name == name
     same = load_predictor("cv")
@@ -47,7 +49,7 @@ def test_unknown_name_and_duplicate_registration() -> None:
         register_predictor("cv", lambda **kw: ConstantVelocityPredictor())
 
 
-@pytest.mark.parametrize("name", LEARNED)
+@pytest.mark.parametrize("name", NAMED)
 def test_pretrained_without_shipped_checkpoint_says_what_to_do(name, monkeypatch, tmp_path) -> None:
     import scalenet_sim.predictors as predictors
 
@@ -86,7 +88,7 @@ def test_cv_predicts_constant_velocity_motion_exactly(rng) -> None:
     np.testing.assert_array_equal(prediction.future[2], 0.0)
 
 
-@pytest.mark.parametrize("name", ["cv", *LEARNED])
+@pytest.mark.parametrize("name", ["cv", *NAMED])
 def test_prediction_validity(name, rng) -> None:
     states, valid = highway_scene(rng, 5, spread=10.0)
     states[:, 3, 0] += 300.0  # out of range
@@ -98,7 +100,7 @@ def test_prediction_validity(name, rng) -> None:
     assert np.isfinite(prediction.future).all()
 
 
-@pytest.mark.parametrize("name", ["cv", *LEARNED])
+@pytest.mark.parametrize("name", ["cv", *NAMED])
 def test_ego_alone(name) -> None:
     prediction = load_predictor(name, pretrained=False).predict(
         np.zeros((8, 1, 5)), np.ones((8, 1), bool)
@@ -106,7 +108,7 @@ def test_ego_alone(name) -> None:
     assert prediction.valid.tolist() == [False] and np.isfinite(prediction.future).all()
 
 
-@pytest.mark.parametrize("name", ["cv", *LEARNED])
+@pytest.mark.parametrize("name", ["cv", *NAMED])
 def test_two_hundred_vehicles(name, rng) -> None:
     states, valid = highway_scene(rng, 200, spread=45.0)
     predictor = load_predictor(name, pretrained=False, radius=math.inf)
@@ -114,7 +116,7 @@ def test_two_hundred_vehicles(name, rng) -> None:
     assert prediction.valid.sum() == 199 and np.isfinite(prediction.future).all()
 
 
-@pytest.mark.parametrize("name", ["cv", *LEARNED])
+@pytest.mark.parametrize("name", ["cv", *NAMED])
 def test_batch_equals_per_scene(name, rng) -> None:
     scenes = [highway_scene(rng, n, spread=20.0) for n in (4, 1, 9)]
     scenes[2][1][:4, 3] = False
@@ -302,7 +304,7 @@ def test_bad_load_predictor_arguments() -> None:
 def test_ego_seen_only_recently_still_gets_predictions(rng) -> None:
     states, valid = highway_scene(rng, 4, spread=20.0)
     valid[:5, 0] = False  # the episode is 1 s old
-    for name in ["cv", *LEARNED]:
+    for name in ["cv", *NAMED]:
         prediction = load_predictor(name, pretrained=False).predict(states, valid, ego=0)
         assert prediction.valid[1:].any() and np.isfinite(prediction.future).all()
 
@@ -334,11 +336,12 @@ def test_int8_precision_runs_quantised_layers(rng) -> None:
         NeuralPredictor(model, precision="fp16")
 
 
-@pytest.mark.parametrize("name", LEARNED)
+@pytest.mark.parametrize("name", NAMED)
 def test_shipped_checkpoints_load_and_predict_finite_values(name, rng) -> None:
     predictor = load_predictor(name)  # the trained weights inside the package
     info = predictor.info
-    assert info is not None and info.model_type == name
+    model_type = SHIPPED_VARIANTS[name][0] if name in SHIPPED_VARIANTS else name
+    assert info is not None and info.model_type == model_type and predictor.name == name
     for key in ("data_recipe", "schedule", "training_wall_s", "test_metrics"):
         assert key in info.metadata, key
     states, valid = highway_scene(rng, 8, spread=30.0)
