@@ -37,7 +37,9 @@ def main() -> None:
         results = report["results"]
         base = results["vlstm"]
         print(f"\n{s}: {report['windows']} windows, {results['cv']['vehicles']} targets at 4 s")
-        print("| predictor | 1 s | 2 s | 3 s | 4 s | ≥ 8 vehicles, 4 s (× V-LSTM) | LCL | LCR | LK |")
+        print(
+            "| predictor | 1 s | 2 s | 3 s | 4 s | ≥ 8 vehicles, 4 s (× V-LSTM) | LCL | LCR | LK |"
+        )
         print("|---|---|---|---|---|---|---|---|---|")
         for key, r in results.items():
             cells = [f"{r['rmse'][h]:.3f}" for h in HORIZONS]
