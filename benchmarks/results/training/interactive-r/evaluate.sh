@@ -3,7 +3,8 @@
 # (../interactive/train_relational.sh, runs/interactive-r/scalenet-r-s<seed>) against the shipped
 # CV, V-LSTM, CS-LSTM and SCALE-Net on the same 10 000 seeded windows of each set: the
 # data/mixed200 test split and the held-out heterogeneous, aggressive and default-traffic sets.
-# Two sets at a time, one thread each.  Usage: bash evaluate.sh [SEED ...]  (default 2 3)
+# Two sets at a time, one thread each.  Usage: bash evaluate.sh [SEED ...]  (default 2 3; a run
+# name after "scalenet-r-s" also works, e.g. 2-longer; OUT=DIR writes the reports elsewhere)
 . .venv/bin/activate
 OUT=${OUT:-benchmarks/results/training/interactive-r}
 RUNS=${RUNS:-runs/interactive-r}

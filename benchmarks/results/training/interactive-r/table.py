@@ -4,12 +4,15 @@ Reads evaluate.sh's reports (the same 10 000 seeded windows of each set for ever
 prints RMSE at every horizon, the ≥ 8-vehicle ratio against V-LSTM and the per-manoeuvre RMSE at
 4 s. Intervals over rollouts: ../popweights/per_rollout.py.
 
-    python benchmarks/results/training/interactive-r/table.py
+    python benchmarks/results/training/interactive-r/table.py [DIR]
+
+DIR: where evaluate.sh wrote its reports (its OUT; default this directory).
 """
 
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 from scalenet_sim.accuracy import dense_rmse
@@ -23,14 +26,15 @@ def label(key: str) -> str:
     named = {"cv": "CV", "vlstm": "V-LSTM", "cslstm": "CS-LSTM", "scalenet": "SCALE-Net (shipped)"}
     if key in named:
         return named[key]
-    seed = key.split("scalenet-r-s")[1].split("/")[0]
-    return f"SCALE-Net, unit-weight relational, seed {seed}"
+    run = key.split("scalenet-r-s")[1].split("/")[0]  # "2", or a lever's run: "2-longer"
+    return f"SCALE-Net, unit-weight relational, seed {run}"
 
 
 def main() -> None:
+    directory = Path(sys.argv[1]) if len(sys.argv) > 1 else HERE
     reports = {}
     for s in SETS:
-        path = HERE / f"accuracy_{s}.json"
+        path = directory / f"accuracy_{s}.json"
         if path.exists():
             reports[s] = json.loads(path.read_text())
     for s, report in reports.items():
