@@ -26,6 +26,8 @@ def label(key: str) -> str:
     named = {"cv": "CV", "vlstm": "V-LSTM", "cslstm": "CS-LSTM", "scalenet": "SCALE-Net (shipped)"}
     if key in named:
         return named[key]
+    if "scalenet-r-s" not in key:
+        return key  # another checkpoint (evaluate.sh's EXTRA): its path
     run = key.split("scalenet-r-s")[1].split("/")[0]  # "2", or a lever's run: "2-longer"
     return f"SCALE-Net, unit-weight relational, seed {run}"
 
