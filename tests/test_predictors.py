@@ -374,3 +374,13 @@ def test_min_history_falls_back_to_constant_velocity_for_short_histories() -> No
     assert not np.allclose(raw.future[2], cv[2], atol=1e-3)  # the network alone differs
     with pytest.raises(ValueError, match="min_history"):
         load_predictor("scalenet", min_history=0)
+
+
+def test_shipped_variant_of_another_model_type_is_refused(monkeypatch, tmp_path) -> None:
+    import scalenet_sim.predictors as predictors
+
+    save_checkpoint(build_model("vlstm"), tmp_path / "scalenet-r")
+    monkeypatch.setattr(predictors, "SHIPPED_CHECKPOINTS", tmp_path)
+    expected = r"'scalenet-r' checkpoint .* 'vlstm' model; expected 'scalenet'"
+    with pytest.raises(ValueError, match=expected):
+        load_predictor("scalenet-r")
